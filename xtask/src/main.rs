@@ -1,1 +1,84 @@
-fn main() {}
+//! Developer tasks: `cargo xtask ci` runs exactly what CI runs.
+
+use std::process::Command;
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+
+#[derive(Debug, Parser)]
+#[command(name = "xtask", about = "Developer tasks for the nef workspace")]
+struct Cli {
+    #[command(subcommand)]
+    task: Task,
+}
+
+#[derive(Debug, Subcommand)]
+enum Task {
+    /// Format check, clippy with -D warnings, then every test (what CI runs).
+    Ci {
+        /// Skip the format and lint steps.
+        #[arg(long)]
+        tests_only: bool,
+    },
+    /// Run the criterion benchmarks of every crate (or of one with -p).
+    Bench {
+        /// Only this package.
+        #[arg(short, long)]
+        package: Option<String>,
+    },
+}
+
+fn cargo() -> Command {
+    Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
+}
+
+fn run(mut cmd: Command) -> Result<()> {
+    eprintln!("xtask: running {cmd:?}");
+    let status = cmd.status().with_context(|| format!("starting {cmd:?}"))?;
+    if !status.success() {
+        bail!("{cmd:?} failed with {status}");
+    }
+    Ok(())
+}
+
+fn main() -> Result<()> {
+    match Cli::parse().task {
+        Task::Ci { tests_only } => {
+            if std::env::var_os("NEF_DATA").is_none() {
+                eprintln!(
+                    "xtask: NEF_DATA is not set; tests on the real ABC-NEF data will be skipped"
+                );
+            }
+            if !tests_only {
+                let mut fmt = cargo();
+                fmt.args(["fmt", "--all", "--", "--check"]);
+                run(fmt)?;
+                let mut clippy = cargo();
+                clippy.args([
+                    "clippy",
+                    "--workspace",
+                    "--all-targets",
+                    "--",
+                    "-D",
+                    "warnings",
+                ]);
+                run(clippy)?;
+            }
+            let mut test = cargo();
+            test.args(["test", "--workspace", "--all-targets"]);
+            run(test)?;
+            let mut doc = cargo();
+            doc.args(["test", "--workspace", "--doc"]);
+            run(doc)
+        }
+        Task::Bench { package } => {
+            let mut b = cargo();
+            b.arg("bench");
+            match package {
+                Some(p) => b.args(["-p", &p]),
+                None => b.arg("--workspace"),
+            };
+            run(b)
+        }
+    }
+}

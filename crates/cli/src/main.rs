@@ -1,1 +1,66 @@
-fn main() {}
+//! `nef`: reconstruct and evaluate 3D parametric edges from multi-view edge maps.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod eval;
+
+/// Reconstruct the 3D edges of an object as parametric curves (lines, cubic Beziers) from
+/// calibrated multi-view edge maps, and score them against ground truth.
+#[derive(Debug, Parser)]
+#[command(name = "nef", version, about, long_about = None)]
+struct Cli {
+    /// More log output (repeat for more); logs go to stderr. RUST_LOG overrides.
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    verbose: u8,
+    /// Only errors on stderr.
+    #[arg(short, long, global = true)]
+    quiet: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Score predicted curves or points against a scene's ground truth (NEF and strict protocols).
+    Eval(eval::EvalArgs),
+}
+
+fn init_logging(verbose: u8, quiet: bool) {
+    use tracing_subscriber::EnvFilter;
+    let level = match (quiet, verbose) {
+        (true, _) => "error",
+        (false, 0) => "warn",
+        (false, 1) => "info",
+        (false, 2) => "debug",
+        _ => "trace",
+    };
+    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(level));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .try_init();
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    init_logging(cli.verbose, cli.quiet);
+    let result = match cli.command {
+        Command::Eval(args) => eval::run(&args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// The default ground-truth folder of a scene.
+fn default_gt_dir(scene: &std::path::Path) -> PathBuf {
+    scene.join("gt")
+}

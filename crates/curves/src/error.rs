@@ -1,0 +1,94 @@
+//! The crate's single error type.
+
+use std::path::{Path, PathBuf};
+
+use nef_cloud::CloudError;
+
+/// Everything that can go wrong in `nef-curves`. Every variant that concerns
+/// a file names it; curve and junction problems also give the 0-based index.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum CurveError {
+    /// An error from `nef-cloud` (for example from the atomic writer).
+    #[error(transparent)]
+    Cloud(#[from] CloudError),
+
+    /// Reading the file failed.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file involved.
+        path: PathBuf,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+
+    /// The file is not valid JSON, or its JSON does not have the expected
+    /// shape (the message gives line and column).
+    #[error("{}: {source}", path.display())]
+    Json {
+        /// The file involved.
+        path: PathBuf,
+        /// The parser's error, with line and column.
+        #[source]
+        source: serde_json::Error,
+    },
+
+    /// The file is JSON but not the expected format (wrong `format`,
+    /// `version` or `frame`, or a missing top-level field).
+    #[error("{}: {detail}", path.display())]
+    Format {
+        /// The file involved.
+        path: PathBuf,
+        /// What is wrong.
+        detail: String,
+    },
+
+    /// A curve is invalid (wrong number of control points, non-finite
+    /// coordinates, a kind the format cannot store, ...).
+    #[error("{}: curve {index}: {detail}", path.display())]
+    InvalidCurve {
+        /// The file involved.
+        path: PathBuf,
+        /// 0-based index of the curve in the file.
+        index: usize,
+        /// What is wrong.
+        detail: String,
+    },
+
+    /// A junction is invalid (refers to a curve that does not exist, or has a
+    /// non-finite position).
+    #[error("{}: junction {index}: {detail}", path.display())]
+    InvalidJunction {
+        /// The file involved.
+        path: PathBuf,
+        /// 0-based index of the junction.
+        index: usize,
+        /// What is wrong.
+        detail: String,
+    },
+
+    /// The file holds no curves (a valid set in memory, but nothing to work on).
+    #[error("{}: the file contains no curves", path.display())]
+    Empty {
+        /// The file involved.
+        path: PathBuf,
+    },
+}
+
+impl CurveError {
+    pub(crate) fn format(path: &Path, detail: impl Into<String>) -> Self {
+        Self::Format {
+            path: path.to_path_buf(),
+            detail: detail.into(),
+        }
+    }
+
+    pub(crate) fn curve(path: &Path, index: usize, detail: impl Into<String>) -> Self {
+        Self::InvalidCurve {
+            path: path.to_path_buf(),
+            index,
+            detail: detail.into(),
+        }
+    }
+}

@@ -1,0 +1,357 @@
+//! Scene types and the layout-independent part of loading.
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Matrix3, Matrix4};
+use nef_geometry::{Aabb, Camera, Intrinsics, Pose};
+use rayon::prelude::*;
+
+use crate::images::{EdgeMap, RgbImage, load_edge_map, load_rgb};
+use crate::json::JsonMatrix;
+use crate::{DataError, emap, nerf};
+
+/// An edge map counts as empty when every pixel is below this value.
+pub const EMPTY_EDGE_THRESHOLD: f32 = 0.01;
+
+/// One input view: a camera and its edge map (and optionally its colour image).
+#[derive(Debug, Clone)]
+pub struct View {
+    /// The image's file stem, e.g. `"0_colors"`.
+    pub name: String,
+    /// The camera, with intrinsics matching `edge` (after any resizing).
+    pub camera: Camera,
+    /// The edge map, at the loaded resolution.
+    pub edge: EdgeMap,
+    /// The colour image at the same resolution, when `LoadOptions::load_rgb` is set.
+    pub rgb: Option<RgbImage>,
+    /// Where the edge map was read from.
+    pub edge_path: PathBuf,
+}
+
+/// On-disk scene layout.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Layout {
+    /// ABC-NEF / NeRF-synthetic: `transforms_{train,val}.json`, OpenGL camera-to-world.
+    NerfBlender,
+    /// EMAP: `meta_data.json`, OpenCV camera-to-world, `color/` and `edge_*/` folders.
+    Emap,
+}
+
+/// Which edge detector's maps to read (EMAP only; the NeRF layout has one set of maps).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum EdgeSource {
+    /// `edge_PidiNet/`.
+    #[default]
+    PidiNet,
+    /// `edge_DexiNed/`.
+    DexiNed,
+}
+
+impl EdgeSource {
+    /// The EMAP folder name of this source.
+    pub fn folder(self) -> &'static str {
+        match self {
+            EdgeSource::PidiNet => "edge_PidiNet",
+            EdgeSource::DexiNed => "edge_DexiNed",
+        }
+    }
+}
+
+/// Which views to load.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum Split {
+    /// Training views.
+    #[default]
+    Train,
+    /// Held-out views (NeRF layout only).
+    Val,
+}
+
+/// How to load a scene.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct LoadOptions {
+    /// Target width in pixels; the height scales by the same factor (rounded). `None` keeps
+    /// the native size.
+    pub resolution: Option<u32>,
+    /// Edge maps to read in the EMAP layout.
+    pub edge_source: EdgeSource,
+    /// Also load the colour images.
+    pub load_rgb: bool,
+    /// Training or validation views.
+    pub split: Split,
+}
+
+/// A loaded scene: views in file order, plus the region and depth range to reconstruct in.
+#[derive(Debug, Clone)]
+pub struct Scene {
+    /// The scene folder.
+    pub root: PathBuf,
+    /// Which layout it was read as.
+    pub layout: Layout,
+    /// The views, in the order of the camera file's frames.
+    pub views: Vec<View>,
+    /// Box the object lies in (world frame).
+    pub bounds: Aabb,
+    /// Near bound of the sampling range along rays.
+    pub near: f64,
+    /// Far bound of the sampling range along rays.
+    pub far: f64,
+    /// World-to-ground-truth transform (EMAP's `worldtogt`); `None` when the world frame is
+    /// the ground-truth frame's normalisation (NeRF layout).
+    pub world_to_gt: Option<Matrix4<f64>>,
+}
+
+impl Scene {
+    /// `root/gt`, where ABC-NEF keeps the ground-truth mesh and feature curves.
+    pub fn gt_dir(&self) -> PathBuf {
+        self.root.join("gt")
+    }
+
+    /// The cameras of all views, in order.
+    pub fn cameras(&self) -> Vec<Camera> {
+        self.views.iter().map(|v| v.camera).collect()
+    }
+}
+
+/// Loads a scene folder, detecting its layout: `transforms_train.json` means
+/// [`Layout::NerfBlender`], otherwise `meta_data.json` means [`Layout::Emap`].
+///
+/// Images are decoded in parallel; views keep the order of the JSON frames.
+pub fn load_scene(dir: &Path, opts: &LoadOptions) -> Result<Scene, DataError> {
+    if !dir.is_dir() {
+        return Err(DataError::MissingFolder {
+            path: dir.to_path_buf(),
+        });
+    }
+    if opts.resolution == Some(0) {
+        return Err(DataError::InvalidArgument {
+            detail: "resolution must be at least 1 pixel".into(),
+        });
+    }
+    let layout = detect_layout(dir)?;
+    let parsed = match layout {
+        Layout::NerfBlender => nerf::parse(dir, opts)?,
+        Layout::Emap => emap::parse(dir, opts)?,
+    };
+    if parsed.frames.is_empty() {
+        return Err(DataError::NoFrames {
+            path: parsed.json_path,
+        });
+    }
+    let loaded: Vec<(View, bool)> = parsed
+        .frames
+        .par_iter()
+        .map(|f| load_view(f, &parsed.json_path, opts))
+        .collect::<Result<_, _>>()?;
+    let count = loaded.len();
+    if loaded.iter().all(|(_, empty)| *empty) {
+        let dir = loaded
+            .first()
+            .and_then(|(v, _)| v.edge_path.parent())
+            .map_or_else(|| dir.to_path_buf(), Path::to_path_buf);
+        return Err(DataError::EmptyEdgeMaps {
+            dir,
+            count,
+            threshold: EMPTY_EDGE_THRESHOLD,
+        });
+    }
+    for (v, empty) in &loaded {
+        if *empty {
+            tracing::warn!(path = %v.edge_path.display(), "edge map is empty");
+        }
+    }
+    let views: Vec<View> = loaded.into_iter().map(|(v, _)| v).collect();
+    tracing::info!(
+        root = %dir.display(),
+        ?layout,
+        views = views.len(),
+        width = views.first().map_or(0, |v| v.edge.width),
+        height = views.first().map_or(0, |v| v.edge.height),
+        "loaded scene"
+    );
+    Ok(Scene {
+        root: dir.to_path_buf(),
+        layout,
+        views,
+        bounds: parsed.bounds,
+        near: parsed.near,
+        far: parsed.far,
+        world_to_gt: parsed.world_to_gt,
+    })
+}
+
+fn detect_layout(dir: &Path) -> Result<Layout, DataError> {
+    if dir.join(nerf::TRAIN_JSON).is_file() {
+        Ok(Layout::NerfBlender)
+    } else if dir.join(emap::META_JSON).is_file() {
+        Ok(Layout::Emap)
+    } else {
+        Err(DataError::UnknownLayout {
+            dir: dir.to_path_buf(),
+        })
+    }
+}
+
+/// A layout's camera file, validated, before any image is read.
+#[derive(Debug)]
+pub(crate) struct Parsed {
+    pub json_path: PathBuf,
+    pub frames: Vec<FrameSpec>,
+    pub bounds: Aabb,
+    pub near: f64,
+    pub far: f64,
+    pub world_to_gt: Option<Matrix4<f64>>,
+}
+
+/// One frame: where its images are and what is known of its camera.
+#[derive(Debug)]
+pub(crate) struct FrameSpec {
+    pub index: usize,
+    pub edge_path: PathBuf,
+    pub rgb_path: Option<PathBuf>,
+    pub pose: Pose,
+    pub camera: CameraSpec,
+}
+
+/// Intrinsics as the file gives them; the image size is only known once it is decoded.
+#[derive(Debug)]
+pub(crate) enum CameraSpec {
+    /// OpenCV K without an image size (NeRF `camera_intrinsics`): the principal point must
+    /// lie within [`CENTRE_TOLERANCE_PX`] of the image centre.
+    CentredK(Matrix3<f64>),
+    /// NeRF `camera_angle_x`.
+    FovX(f64),
+    /// OpenCV K with the image size the file states (EMAP).
+    SizedK {
+        k: Matrix3<f64>,
+        width: u32,
+        height: u32,
+    },
+}
+
+/// How far (px) a NeRF principal point may sit from the image centre before the image is
+/// judged not to belong to the intrinsics.
+pub(crate) const CENTRE_TOLERANCE_PX: f64 = 2.0;
+
+fn load_view(
+    f: &FrameSpec,
+    json_path: &Path,
+    opts: &LoadOptions,
+) -> Result<(View, bool), DataError> {
+    let edge = load_edge_map(&f.edge_path)?;
+    let (w, h) = (edge.width, edge.height);
+    let bad_k = |source| DataError::BadIntrinsics {
+        path: json_path.to_path_buf(),
+        frame: f.index,
+        source,
+    };
+    let intrinsics = match f.camera {
+        CameraSpec::FovX(angle) => Intrinsics::from_fov_x(angle, w, h).map_err(bad_k)?,
+        CameraSpec::CentredK(k) => {
+            let i = Intrinsics::from_opencv_matrix(&k, w, h).map_err(bad_k)?;
+            let (ex, ey) = (0.5 * f64::from(w), 0.5 * f64::from(h));
+            if (i.cx - ex).abs() > CENTRE_TOLERANCE_PX || (i.cy - ey).abs() > CENTRE_TOLERANCE_PX {
+                return Err(DataError::SizeMismatch {
+                    path: f.edge_path.clone(),
+                    detail: format!(
+                        "image is {w}x{h} but frame {} of {} has its principal point at \
+                         ({}, {}) (pixel-centre convention), expected about ({ex}, {ey})",
+                        f.index,
+                        json_path.display(),
+                        i.cx,
+                        i.cy
+                    ),
+                });
+            }
+            i
+        }
+        CameraSpec::SizedK { k, width, height } => {
+            if (w, h) != (width, height) {
+                return Err(DataError::SizeMismatch {
+                    path: f.edge_path.clone(),
+                    detail: format!(
+                        "image is {w}x{h} but {} says {width}x{height}",
+                        json_path.display()
+                    ),
+                });
+            }
+            Intrinsics::from_opencv_matrix(&k, w, h).map_err(bad_k)?
+        }
+    };
+    let rgb = match &f.rgb_path {
+        None => None,
+        Some(p) => {
+            let c = load_rgb(p)?;
+            if (c.width, c.height) != (w, h) {
+                return Err(DataError::SizeMismatch {
+                    path: p.clone(),
+                    detail: format!(
+                        "colour image is {}x{} but its edge map {} is {w}x{h}",
+                        c.width,
+                        c.height,
+                        f.edge_path.display()
+                    ),
+                });
+            }
+            Some(c)
+        }
+    };
+    let empty = edge.is_empty_of_edges(EMPTY_EDGE_THRESHOLD);
+    let mut camera = Camera::new(intrinsics, f.pose);
+    let (edge, rgb) = match opts.resolution {
+        Some(res) if res != w => {
+            let th = ((f64::from(h) * f64::from(res) / f64::from(w)).round() as u32).max(1);
+            camera = camera.scaled(res, th)?;
+            (edge.resized(res, th), rgb.map(|c| c.resized(res, th)))
+        }
+        _ => (edge, rgb),
+    };
+    let name = f
+        .edge_path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    tracing::debug!(%name, path = %f.edge_path.display(), "loaded view");
+    Ok((
+        View {
+            name,
+            camera,
+            edge,
+            rgb,
+            edge_path: f.edge_path.clone(),
+        },
+        empty,
+    ))
+}
+
+/// Validates a `[[min], [max]]` box from a JSON file.
+pub(crate) fn parse_aabb(v: &JsonMatrix, key: &str, path: &Path) -> Result<Aabb, DataError> {
+    let m = crate::json::to_matrix::<2, 3>(v, key, path)?;
+    let corner = |r: usize| nalgebra::Point3::new(m[(r, 0)], m[(r, 1)], m[(r, 2)]);
+    Aabb::new(corner(0), corner(1)).map_err(|e| DataError::Invalid {
+        path: path.to_path_buf(),
+        detail: format!("{key}: {e}"),
+    })
+}
+
+/// Validates a near/far pair from a JSON file.
+pub(crate) fn check_near_far(near: f64, far: f64, path: &Path) -> Result<(f64, f64), DataError> {
+    if !(near.is_finite() && far.is_finite()) || near < 0.0 || near >= far {
+        return Err(DataError::Invalid {
+            path: path.to_path_buf(),
+            detail: format!("need finite 0 <= near < far, got near = {near}, far = {far}"),
+        });
+    }
+    Ok((near, far))
+}
+
+/// The file name of a path from a JSON file, as a path segment (drops folder prefixes).
+pub(crate) fn file_name_of(p: &str, path: &Path, frame: usize) -> Result<PathBuf, DataError> {
+    Path::new(p)
+        .file_name()
+        .map(PathBuf::from)
+        .ok_or_else(|| DataError::Invalid {
+            path: path.to_path_buf(),
+            detail: format!("frame {frame}: {p:?} has no file name"),
+        })
+}
