@@ -20,7 +20,9 @@ fn stderr(o: &Output) -> String {
 fn gt_scene(dir: &Path) -> PathBuf {
     let gt = dir.join("gt");
     std::fs::create_dir_all(&gt).unwrap();
-    let mut obj: String = (0..=100).map(|i| format!("v {} 0 0\n", i as f64 / 100.0)).collect();
+    let mut obj: String = (0..=100)
+        .map(|i| format!("v {} 0 0\n", i as f64 / 100.0))
+        .collect();
     obj.push_str("v 1 1 1\n");
     std::fs::write(gt.join("00000042_x_trimesh_000.obj"), obj).unwrap();
     let idx: Vec<String> = (0..=100).map(|i| i.to_string()).collect();
