@@ -1,0 +1,174 @@
+//! Cameras and ray-cast rendering: shaded RGBA, alpha and depth per view.
+
+use nalgebra::{Point3, Vector3};
+use nef_geometry::{Camera, Intrinsics, Pose, fibonacci_sphere};
+use rayon::prelude::*;
+
+use crate::{Bvh, Mesh, SynthError};
+
+/// Where every camera looks (the centre of the unit cube).
+pub const TARGET: [f64; 3] = [0.5, 0.5, 0.5];
+/// Ambient share of the shading.
+const AMBIENT: f32 = 0.2;
+/// Diffuse share of the shading.
+const DIFFUSE: f32 = 0.8;
+/// Red, green and blue are lit from three different directions (OpenCV camera frame:
+/// x right, y down, z forward; these point from the surface to the light). With three
+/// independent lights, two faces of different orientation never get the same colour, so
+/// every crease shows in the colour image.
+const LIGHTS: [[f64; 3]; 3] = [[-0.5, -0.6, -1.0], [0.7, -0.2, -1.0], [-0.1, 0.8, -1.0]];
+
+/// One rendered pixel.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Pixel {
+    /// Linear RGB in [0, 1] (0 on the background).
+    pub color: [f32; 3],
+    /// 1 on the object, 0 on the background.
+    pub alpha: f32,
+    /// Depth (z in the OpenCV camera frame); infinite on the background.
+    pub depth: f32,
+}
+
+/// A rendered view, row-major.
+#[derive(Debug, Clone)]
+pub struct ViewRender {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// `width * height` pixels, row by row.
+    pub pixels: Vec<Pixel>,
+}
+
+impl ViewRender {
+    /// 8-bit RGBA, transparent background.
+    pub fn rgba8(&self) -> Vec<u8> {
+        self.pixels
+            .iter()
+            .flat_map(|p| {
+                let q = |v: f32| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
+                [q(p.color[0]), q(p.color[1]), q(p.color[2]), q(p.alpha)]
+            })
+            .collect()
+    }
+
+    /// Depth in units of `scale` as 16-bit values, 0 on the background.
+    pub fn depth16(&self, scale: f64) -> Vec<u16> {
+        self.pixels
+            .iter()
+            .map(|p| {
+                if p.depth.is_finite() {
+                    (f64::from(p.depth) / scale).round().clamp(1.0, 65535.0) as u16
+                } else {
+                    0
+                }
+            })
+            .collect()
+    }
+}
+
+/// Renders views of one mesh (BVH and face normals built once).
+#[derive(Debug, Clone)]
+pub struct Renderer {
+    bvh: Bvh,
+    normals: Vec<Vector3<f64>>,
+}
+
+impl Renderer {
+    /// Prepares a mesh for ray casting.
+    pub fn new(mesh: &Mesh) -> Self {
+        Self {
+            bvh: Bvh::new(mesh),
+            normals: (0..mesh.triangles.len())
+                .map(|t| mesh.face_normal(t))
+                .collect(),
+        }
+    }
+
+    /// The ray-casting hierarchy.
+    pub fn bvh(&self) -> &Bvh {
+        &self.bvh
+    }
+
+    /// Renders one view: one ray per pixel centre, flat Lambert shading plus ambient with
+    /// the three camera-fixed lights, both cores over rows.
+    pub fn render(&self, camera: &Camera) -> ViewRender {
+        let (w, h) = (camera.width(), camera.height());
+        let mut pixels = vec![Pixel::default(); w as usize * h as usize];
+        let rot_t = camera.pose.rotation().transpose();
+        let lights = LIGHTS.map(|l| Vector3::from(l).normalize());
+        let forward = camera.pose.forward();
+        pixels
+            .par_chunks_mut(w as usize)
+            .enumerate()
+            .for_each(|(j, row)| {
+                for (i, px) in row.iter_mut().enumerate() {
+                    let ray = camera.ray(i as u32, j as u32);
+                    let Some(hit) = self.bvh.cast(&ray.origin, &ray.dir, 0.0, f64::INFINITY) else {
+                        *px = Pixel {
+                            color: [0.0; 3],
+                            alpha: 0.0,
+                            depth: f32::INFINITY,
+                        };
+                        continue;
+                    };
+                    let mut n = self.normals[hit.triangle];
+                    if n.dot(&ray.dir) > 0.0 {
+                        n = -n;
+                    }
+                    let nc = rot_t * n;
+                    let shade = |l: &Vector3<f64>| AMBIENT + DIFFUSE * (nc.dot(l).max(0.0) as f32);
+                    *px = Pixel {
+                        color: [shade(&lights[0]), shade(&lights[1]), shade(&lights[2])],
+                        alpha: 1.0,
+                        depth: (hit.t * ray.dir.dot(&forward)) as f32,
+                    };
+                }
+            });
+        ViewRender {
+            width: w,
+            height: h,
+            pixels,
+        }
+    }
+
+    /// Whether `p` is visible from `camera`: nothing on the segment from the camera centre
+    /// to `p` is hit before `p` itself (tolerance `1e-6` relative). This is the exact form
+    /// of comparing the point's depth with the depth buffer.
+    pub fn visible(&self, camera: &Camera, p: &Point3<f64>) -> bool {
+        let o = camera.pose.center();
+        let v = p - o;
+        let dist = v.norm();
+        if dist <= 0.0 {
+            return false;
+        }
+        let tol = 1e-6 * dist.max(1.0);
+        self.bvh.cast(&o, &(v / dist), 0.0, dist - tol).is_none()
+    }
+}
+
+/// `n` cameras on the sphere of `distance` around the world origin (Fibonacci spiral,
+/// turned by `azimuth` radians about z), looking at (0.5, 0.5, 0.5) with world +z up
+/// (+y for a vertical view), as ABC-NEF places its cameras.
+pub fn orbit_cameras(
+    n: usize,
+    distance: f64,
+    azimuth: f64,
+    intrinsics: Intrinsics,
+) -> Result<Vec<Camera>, SynthError> {
+    let target = Point3::from(TARGET);
+    let (s, c) = azimuth.sin_cos();
+    fibonacci_sphere(n, distance, Point3::origin())
+        .into_iter()
+        .map(|e| {
+            let eye = Point3::new(c * e.x - s * e.y, s * e.x + c * e.y, e.z);
+            let view = target - eye;
+            let up = if view.cross(&Vector3::z()).norm() < 1e-6 * view.norm() {
+                Vector3::y()
+            } else {
+                Vector3::z()
+            };
+            Ok(Camera::new(intrinsics, Pose::look_at(&eye, &target, &up)?))
+        })
+        .collect()
+}
