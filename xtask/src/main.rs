@@ -1,9 +1,12 @@
 //! Developer tasks: `cargo xtask ci` runs exactly what CI runs.
 
+use std::path::PathBuf;
 use std::process::Command;
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
+
+mod eval;
 
 #[derive(Debug, Parser)]
 #[command(name = "xtask", about = "Developer tasks for the nef workspace")]
@@ -20,12 +23,38 @@ enum Task {
         #[arg(long)]
         tests_only: bool,
     },
+    /// Reconstruct the benchmark scenes with the release `nef` and print the results table
+    /// (also written to docs/benchmarks.md and OUT/results.json).
+    Eval {
+        /// Which scenes: the synthetic suite, the ABC-NEF scenes under NEF_DATA, or both.
+        #[arg(long, value_enum, default_value_t = SuiteArg::All)]
+        suite: SuiteArg,
+        /// Only scenes whose name contains this.
+        #[arg(long)]
+        filter: Option<String>,
+        /// Training steps per scene (default: the pipeline's).
+        #[arg(long)]
+        steps: Option<u64>,
+        /// Output folder for the reconstructions and results.json.
+        #[arg(long, default_value = "out/eval")]
+        out: PathBuf,
+        /// Do not rewrite docs/benchmarks.md.
+        #[arg(long)]
+        no_docs: bool,
+    },
     /// Run the criterion benchmarks of every crate (or of one with -p).
     Bench {
         /// Only this package.
         #[arg(short, long)]
         package: Option<String>,
     },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum SuiteArg {
+    Synthetic,
+    Abc,
+    All,
 }
 
 fn cargo() -> Command {
@@ -71,6 +100,13 @@ fn main() -> Result<()> {
             doc.args(["test", "--workspace", "--doc"]);
             run(doc)
         }
+        Task::Eval {
+            suite,
+            filter,
+            steps,
+            out,
+            no_docs,
+        } => eval::run(suite, filter.as_deref(), steps, &out, !no_docs),
         Task::Bench { package } => {
             let mut b = cargo();
             b.arg("bench");

@@ -6,6 +6,10 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod eval;
+mod extract;
+mod reconstruct;
+mod synth;
+mod train;
 
 /// Reconstruct the 3D edges of an object as parametric curves (lines, cubic Beziers) from
 /// calibrated multi-view edge maps, and score them against ground truth.
@@ -26,6 +30,16 @@ struct Cli {
 enum Command {
     /// Score predicted curves or points against a scene's ground truth (NEF and strict protocols).
     Eval(eval::EvalArgs),
+    /// Extract 3D edge points (PLY) from a trained field checkpoint.
+    Extract(extract::ExtractArgs),
+    /// Run the whole pipeline on a scene: train, extract points, fit curves, score, write outputs.
+    Reconstruct(reconstruct::ReconstructArgs),
+    /// Generate a synthetic object, reconstruct it and print its scores.
+    Demo(reconstruct::DemoArgs),
+    /// Generate the synthetic benchmark scenes of a suite (cached).
+    Synth(synth::SynthArgs),
+    /// Train an edge-density field on a scene's edge maps (writes field.nef, train.json, renders).
+    Train(train::TrainArgs),
 }
 
 fn init_logging(verbose: u8, quiet: bool) {
@@ -50,6 +64,11 @@ fn main() -> ExitCode {
     init_logging(cli.verbose, cli.quiet);
     let result = match cli.command {
         Command::Eval(args) => eval::run(&args),
+        Command::Extract(args) => extract::run(&args, cli.quiet),
+        Command::Train(args) => train::run(&args, cli.quiet),
+        Command::Reconstruct(args) => reconstruct::run(&args, cli.quiet),
+        Command::Demo(args) => reconstruct::run_demo(&args, cli.quiet),
+        Command::Synth(args) => synth::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -74,9 +74,50 @@ pub enum CurveError {
         /// The file involved.
         path: PathBuf,
     },
+
+    /// The fitter was given no points.
+    #[error("cannot fit curves to an empty point cloud")]
+    NoPoints,
+
+    /// The fitter was given too few points to support a single curve.
+    #[error("cannot fit curves to {found} points: at least {needed} are needed")]
+    TooFewPoints {
+        /// How many points there are.
+        found: usize,
+        /// The fewest the fitter accepts with its configuration.
+        needed: usize,
+    },
+
+    /// A point handed to the fitter has a NaN or infinite coordinate.
+    #[error("point {index} has a NaN or infinite coordinate")]
+    NonFinitePoint {
+        /// 0-based index of the point.
+        index: usize,
+    },
+
+    /// The point cloud has no usable spread (for example all points
+    /// coincide), so no point spacing can be estimated.
+    #[error("degenerate point cloud: {detail}")]
+    DegenerateCloud {
+        /// What is wrong.
+        detail: String,
+    },
+
+    /// A fitter setting or an argument is out of range.
+    #[error("invalid setting: {detail}")]
+    InvalidConfig {
+        /// Which setting and why.
+        detail: String,
+    },
 }
 
 impl CurveError {
+    pub(crate) fn config(detail: impl Into<String>) -> Self {
+        Self::InvalidConfig {
+            detail: detail.into(),
+        }
+    }
+
     pub(crate) fn format(path: &Path, detail: impl Into<String>) -> Self {
         Self::Format {
             path: path.to_path_buf(),

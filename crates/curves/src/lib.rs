@@ -52,9 +52,15 @@
 //! # }
 //! ```
 
+// `!(x > 0.0)` is deliberate where NaN must take the rejecting branch; xyz index loops read
+// clearer than iterator chains in the geometry kernels.
+#![allow(clippy::neg_cmp_op_on_partial_ord, clippy::needless_range_loop)]
+
 mod curve;
 mod error;
+mod fitter;
 mod io;
+mod obj;
 mod set;
 
 pub use curve::{
@@ -62,5 +68,10 @@ pub use curve::{
     bernstein_derivative,
 };
 pub use error::CurveError;
+pub use fitter::{
+    CleanupConfig, CurveFitter, FitConfig, FitOutput, FitProgress, FitStats, LineInit, NefFitter,
+    SampleCount, Stage1Config, Stage2Config, StageTimes, ThinningConfig, estimate_spacing, fit,
+    fit_with_progress, thin_points,
+};
 pub use io::{JSON_FORMAT_NAME, JSON_FORMAT_VERSION};
 pub use set::{CurveEnd, CurveSet, End, Junction, KindCounts};

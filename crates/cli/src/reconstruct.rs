@@ -1,0 +1,221 @@
+//! `nef reconstruct` and `nef demo`: the whole pipeline with one progress display.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use nef_pipeline::{ReconstructConfig, ReconstructReport, Stage, StageProgress};
+
+#[derive(Debug, Args)]
+pub struct ReconstructArgs {
+    /// Scene folder (ABC-NEF / NeRF layout or EMAP layout).
+    #[arg(long, value_name = "DIR")]
+    pub scene: PathBuf,
+    /// Output folder (curves.json, curves.obj, points.ply, previews, report.json).
+    #[arg(short, long, value_name = "OUT")]
+    pub output: PathBuf,
+    /// Training steps (default: the fast field's recipe).
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Training time budget in seconds, instead of a step count.
+    #[arg(long, conflicts_with = "steps")]
+    pub seconds: Option<f64>,
+    /// Width the edge maps are resized to for training.
+    #[arg(long, default_value_t = 400)]
+    pub resolution: u32,
+    /// Seed of every random choice.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Ground-truth folder (default: SCENE/gt when present).
+    #[arg(long, value_name = "DIR")]
+    pub gt: Option<PathBuf>,
+    /// Skip scoring even when there is ground truth.
+    #[arg(long)]
+    pub no_eval: bool,
+    /// Print report.json on stdout instead of a summary.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn config(args: &ReconstructArgs) -> Result<ReconstructConfig> {
+    if args.resolution == 0 {
+        bail!("--resolution must be at least 1 pixel");
+    }
+    if args.steps == Some(0) {
+        bail!("--steps must be at least 1");
+    }
+    if let Some(s) = args.seconds
+        && !(s.is_finite() && s > 0.0)
+    {
+        bail!("--seconds must be a positive number, got {s}");
+    }
+    let mut cfg = ReconstructConfig {
+        resolution: Some(args.resolution),
+        gt_dir: args.gt.clone(),
+        evaluate: !args.no_eval,
+        ..ReconstructConfig::default()
+    };
+    cfg.train.seed = args.seed;
+    if let Some(s) = args.steps {
+        cfg.train.steps = Some(s);
+        cfg.train.seconds = None;
+    }
+    if let Some(s) = args.seconds {
+        cfg.train.seconds = Some(s);
+        cfg.train.steps = None;
+    }
+    Ok(cfg)
+}
+
+/// Runs the pipeline with a progress bar over the stages.
+pub fn run_pipeline(
+    scene: &Path,
+    out: &Path,
+    cfg: &ReconstructConfig,
+    quiet: bool,
+) -> Result<ReconstructReport> {
+    let bar = if quiet || !std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(1000)
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {prefix:8} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    // Share of the bar per stage (training dominates).
+    let span = |s: Stage| match s {
+        Stage::Load => (0.0, 0.05),
+        Stage::Train => (0.05, 0.75),
+        Stage::Extract => (0.75, 0.85),
+        Stage::Fit => (0.85, 0.95),
+        Stage::Evaluate => (0.95, 0.97),
+        Stage::Write => (0.97, 1.0),
+    };
+    let mut last = Stage::Load;
+    let report = nef_pipeline::reconstruct(scene, out, cfg, &mut |p: &StageProgress| {
+        if p.stage != last {
+            tracing::info!("stage {:?}", p.stage);
+            last = p.stage;
+        }
+        let (a, b) = span(p.stage);
+        bar.set_position(((a + (b - a) * p.fraction.clamp(0.0, 1.0)) * 1000.0) as u64);
+        bar.set_prefix(format!("{:?}", p.stage).to_lowercase());
+        bar.set_message(p.message.clone());
+    });
+    bar.finish_and_clear();
+    Ok(report?)
+}
+
+pub fn run(args: &ReconstructArgs, quiet: bool) -> Result<()> {
+    let cfg = config(args)?;
+    let report = run_pipeline(&args.scene, &args.output, &cfg, quiet)
+        .with_context(|| format!("reconstructing {}", args.scene.display()))?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", summary(&report));
+    }
+    Ok(())
+}
+
+/// The human-readable summary of a run.
+pub fn summary(r: &ReconstructReport) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let c = &r.counts;
+    let t = &r.seconds;
+    let _ = writeln!(
+        s,
+        "{} curves ({} lines, {} cubics, {} polylines, {} junctions) from {} points, {} views",
+        c.curves, c.lines, c.cubics, c.polylines, c.junctions, c.points, c.views
+    );
+    let _ = writeln!(
+        s,
+        "time: load {:.1} s, train {:.1} s, extract {:.1} s, fit {:.1} s, evaluate {:.1} s, write {:.1} s, total {:.1} s",
+        t.load, t.train, t.extract, t.fit, t.evaluate, t.write, t.total
+    );
+    if let Some(m) = &r.metrics {
+        if let Some(n) = &m.nef {
+            let _ = writeln!(
+                s,
+                "NEF protocol: CD {:.6}  P {:.4}  R {:.4}  F {:.4}  IoU {:.4}",
+                n.chamfer, n.precision, n.recall, n.fscore, n.iou
+            );
+        }
+        if let Some(st) = &m.strict {
+            let f = |x: f64| st.fscore(x).unwrap_or(f64::NAN);
+            let _ = writeln!(
+                s,
+                "strict protocol: accuracy {:.3}  completeness {:.3}  F@0.005 {:.2}  F@0.01 {:.2}  F@0.02 {:.2}",
+                st.accuracy,
+                st.completeness,
+                f(0.005),
+                f(0.01),
+                f(0.02)
+            );
+        }
+    }
+    let _ = writeln!(
+        s,
+        "outputs in {}: {}",
+        r.output.display(),
+        r.files.join(", ")
+    );
+    s
+}
+
+#[derive(Debug, Args)]
+pub struct DemoArgs {
+    /// Built-in synthetic object to reconstruct.
+    #[arg(long, default_value = "l-bracket")]
+    pub object: String,
+    /// Where the generated scene is cached.
+    #[arg(long, value_name = "DIR", default_value = ".cache/synthetic")]
+    pub cache: PathBuf,
+    /// Output folder.
+    #[arg(short, long, value_name = "OUT", default_value = "out/demo")]
+    pub output: PathBuf,
+    /// Print report.json on stdout instead of a summary.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run_demo(args: &DemoArgs, quiet: bool) -> Result<()> {
+    let objects = nef_synth::builtin_objects();
+    let Some(spec) = objects.iter().find(|o| o.name == args.object) else {
+        let names: Vec<&str> = objects.iter().map(|o| o.name.as_str()).collect();
+        bail!(
+            "no built-in object named {:?}; choose one of: {}",
+            args.object,
+            names.join(", ")
+        );
+    };
+    let t = Instant::now();
+    if !quiet {
+        eprintln!(
+            "generating the synthetic object {:?} (50 views, 800x800)...",
+            spec.name
+        );
+    }
+    let scene = nef_synth::generate_cached(spec, &nef_synth::RenderOptions::default(), &args.cache)
+        .with_context(|| format!("generating {:?} into {}", spec.name, args.cache.display()))?;
+    if !quiet {
+        eprintln!(
+            "scene ready in {:.1} s at {}; reconstructing...",
+            t.elapsed().as_secs_f64(),
+            scene.dir.display()
+        );
+    }
+    let cfg = ReconstructConfig::default();
+    let report = run_pipeline(&scene.dir, &args.output, &cfg, quiet)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", summary(&report));
+    }
+    Ok(())
+}

@@ -1,0 +1,844 @@
+//! Clean-up after stage 2: support, duplicates, corners, junctions, merging
+//! smooth chains, straight cubics to lines.
+
+use rayon::prelude::*;
+
+use super::geom::{
+    Moments, add, approx_length, cubic_tangent, fit_cubic, norm, sample, scale, seg_dist2,
+    split_cubic, unit,
+};
+use super::index::{KdIndex, P3, dist2, dot, sub};
+use super::optim::Targets;
+use super::{CleanupConfig, Stage2Config};
+
+/// A fitted curve in the normalised frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum Piece {
+    Line([P3; 2]),
+    Cubic([P3; 4]),
+}
+
+impl Piece {
+    fn ctrl(&self) -> &[P3] {
+        match self {
+            Piece::Line(l) => l,
+            Piece::Cubic(c) => c,
+        }
+    }
+}
+
+/// A junction: position and the curve ends there (`true` = the end at t = 1).
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct JunctionOut {
+    pub position: P3,
+    pub ends: Vec<(usize, bool)>,
+}
+
+/// The clean-up's result.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub(crate) struct Cleaned {
+    pub curves: Vec<Piece>,
+    pub junctions: Vec<JunctionOut>,
+}
+
+impl Cleaned {
+    /// Stage 2's cubics as they are.
+    pub(crate) fn plain(cubics: Vec<[P3; 4]>) -> Self {
+        Self {
+            curves: cubics.into_iter().map(Piece::Cubic).collect(),
+            junctions: Vec::new(),
+        }
+    }
+
+    /// Connected groups of curves in which every junction joins exactly two
+    /// ends and no end is free: loops such as a circle made of cubics.
+    pub(crate) fn closed_chains(&self) -> usize {
+        let n = self.curves.len();
+        let mut uf = UnionFind::new(n);
+        let mut degree_ok = vec![true; n];
+        let mut joined = vec![[false; 2]; n];
+        for j in &self.junctions {
+            if j.ends.len() != 2 {
+                for &(c, _) in &j.ends {
+                    degree_ok[c] = false;
+                }
+            }
+            for &(c, e) in &j.ends {
+                joined[c][usize::from(e)] = true;
+            }
+            if let [(a, _), (b, _)] = j.ends[..] {
+                uf.union(a, b);
+            }
+        }
+        let mut bad = vec![false; n];
+        for c in 0..n {
+            if !degree_ok[c] || !joined[c][0] || !joined[c][1] {
+                bad[uf.find(c)] = true;
+            }
+        }
+        (0..n).filter(|&c| uf.find(c) == c && !bad[c]).count()
+    }
+}
+
+struct UnionFind {
+    parent: Vec<usize>,
+}
+
+impl UnionFind {
+    fn new(n: usize) -> Self {
+        Self {
+            parent: (0..n).collect(),
+        }
+    }
+
+    fn find(&mut self, mut a: usize) -> usize {
+        while self.parent[a] != a {
+            self.parent[a] = self.parent[self.parent[a]];
+            a = self.parent[a];
+        }
+        a
+    }
+
+    fn union(&mut self, a: usize, b: usize) {
+        let (ra, rb) = (self.find(a), self.find(b));
+        if ra != rb {
+            self.parent[ra.max(rb)] = ra.min(rb);
+        }
+    }
+}
+
+/// Dense samples (about two per spacing) of a curve.
+fn dense(c: &[P3]) -> Vec<P3> {
+    let n = ((approx_length(c, 32) * 2.0).ceil() as usize + 1).clamp(8, 4096);
+    sample(c, n).collect()
+}
+
+/// How well the final curves fit the points (normalised frame).
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct Fit {
+    /// Points within the radius of a curve.
+    pub explained: usize,
+    /// Mean distance from a point to the nearest curve.
+    pub point_to_curve: f64,
+    /// Mean distance from a curve sample to the nearest point.
+    pub curve_to_point: f64,
+}
+
+/// Coverage and chamfer distances of the final curves against `points`.
+pub(crate) fn measure(c: &Cleaned, points: &[P3], radius: f64) -> Fit {
+    let samples: Vec<P3> = c.curves.iter().flat_map(|k| dense(k.ctrl())).collect();
+    if samples.is_empty() || points.is_empty() {
+        return Fit::default();
+    }
+    let tree = KdIndex::new(&samples);
+    let r2 = radius * radius;
+    let d: Vec<f64> = points
+        .par_iter()
+        .map(|p| tree.nearest(p).map_or(f64::INFINITY, |(_, d2)| d2))
+        .collect();
+    let explained = d.iter().filter(|&&d2| d2 <= r2).count();
+    let point_to_curve = d.iter().map(|d2| d2.sqrt()).sum::<f64>() / d.len() as f64;
+    let ptree = KdIndex::new(points);
+    let back: Vec<f64> = samples
+        .par_iter()
+        .map(|s| ptree.nearest(s).map_or(0.0, |(_, d2)| d2.sqrt()))
+        .collect();
+    Fit {
+        explained,
+        point_to_curve,
+        curve_to_point: back.iter().sum::<f64>() / back.len() as f64,
+    }
+}
+
+/// For each curve, how many targets have it as their nearest curve within
+/// `radius`.
+fn support(curves: &[[P3; 4]], targets: &[P3], radius: f64) -> Vec<usize> {
+    let mut samples = Vec::new();
+    let mut owner = Vec::new();
+    for (i, c) in curves.iter().enumerate() {
+        for p in dense(c) {
+            samples.push(p);
+            owner.push(i);
+        }
+    }
+    let mut count = vec![0usize; curves.len()];
+    if samples.is_empty() {
+        return count;
+    }
+    let tree = KdIndex::new(&samples);
+    let r2 = radius * radius;
+    let hits: Vec<Option<usize>> = targets
+        .par_iter()
+        .map(|t| {
+            tree.nearest(t)
+                .filter(|&(_, d2)| d2 <= r2)
+                .map(|(k, _)| owner[k])
+        })
+        .collect();
+    for h in hits.into_iter().flatten() {
+        count[h] += 1;
+    }
+    count
+}
+
+/// Runs the clean-up on stage 2's cubics (normalised frame).
+pub(crate) fn run(
+    cubics: Vec<[P3; 4]>,
+    targets: &[P3],
+    refine_targets: &Targets,
+    cfg: &CleanupConfig,
+    stage2: &Stage2Config,
+    seed: u64,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Cleaned {
+    // 1. Corners first, so each piece is judged on its own.
+    let mut curves: Vec<[P3; 4]> = match cfg.corner_angle {
+        Some(a) => cubics
+            .iter()
+            .flat_map(|c| split_corners(c, a, cfg.corner_window, cfg.min_length, 3))
+            .collect(),
+        None => cubics,
+    };
+    // 2. Support and length.
+    let sup = support(&curves, targets, cfg.support_radius);
+    let keep: Vec<bool> = curves
+        .iter()
+        .zip(&sup)
+        .map(|(c, &s)| s >= cfg.min_support && approx_length(c, 32) >= cfg.min_length)
+        .collect();
+    let mut order: Vec<usize> = (0..curves.len()).filter(|&i| keep[i]).collect();
+    // 3. Near-duplicates: best supported first; a curve mostly lying along
+    //    the kept ones goes.
+    order.sort_by(|&a, &b| sup[b].cmp(&sup[a]).then(a.cmp(&b)));
+    let mut kept: Vec<[P3; 4]> = Vec::new();
+    let mut kept_samples: Vec<P3> = Vec::new();
+    let d2 = cfg.duplicate_distance * cfg.duplicate_distance;
+    for i in order {
+        let mut c = curves[i];
+        let mut s = dense(&c);
+        if !kept_samples.is_empty() {
+            let kt = KdIndex::new(&kept_samples);
+            let covered: Vec<bool> = s
+                .iter()
+                .map(|p| kt.nearest(p).is_some_and(|(_, e)| e <= d2))
+                .collect();
+            let near = covered.iter().filter(|&&b| b).count();
+            if near as f64 >= cfg.duplicate_fraction * s.len() as f64 {
+                continue;
+            }
+            // Ends that run along kept curves for a while are cut back to
+            // where they leave them, so that a tube is not shared.
+            if let Some(trim) = cfg.trim_overlap {
+                let t2 = cfg.trim_distance * cfg.trim_distance;
+                let covered: Vec<bool> = s
+                    .iter()
+                    .map(|p| kt.nearest(p).is_some_and(|(_, e)| e <= t2))
+                    .collect();
+                match trim_covered_ends(&c, &s, &covered, trim, cfg.min_length) {
+                    Some(t) => {
+                        c = t;
+                        s = dense(&c);
+                    }
+                    None => continue,
+                }
+            }
+        }
+        kept_samples.extend_from_slice(&s);
+        kept.push(c);
+    }
+    curves = kept;
+    // 4. Junctions, 5. smooth merges.
+    let mut graph = Graph::build(curves, cfg.junction_radius);
+    if let Some(tol) = cfg.merge_tolerance {
+        graph.merge_smooth(targets, cfg.support_radius, tol, cfg.smooth_angle);
+    }
+    // 6. A last joint refinement with the junctions shared: the curves that
+    //    remain re-centre in the tubes the dropped ones shared with them.
+    if cfg.refine_steps > 0 {
+        graph.refine(refine_targets, cfg, stage2, seed, progress);
+    }
+    graph.finish(targets, cfg.support_radius, cfg.line_tolerance)
+}
+
+/// Cuts off the leading and trailing runs of `covered` samples (`s`, uniform
+/// in t) that are longer than `trim`; `None` when less than `min_len` would
+/// remain.
+fn trim_covered_ends(
+    c: &[P3; 4],
+    s: &[P3],
+    covered: &[bool],
+    trim: f64,
+    min_len: f64,
+) -> Option<[P3; 4]> {
+    let n = s.len();
+    let run_len = |idx: &mut dyn Iterator<Item = usize>| -> (usize, f64) {
+        let mut k = 0;
+        let mut len = 0.0;
+        let mut prev: Option<usize> = None;
+        for i in idx {
+            if !covered[i] {
+                break;
+            }
+            if let Some(p) = prev {
+                len += dist2(&s[p], &s[i]).sqrt();
+            }
+            prev = Some(i);
+            k += 1;
+        }
+        (k, len)
+    };
+    let (head, head_len) = run_len(&mut (0..n));
+    let (tail, tail_len) = run_len(&mut (0..n).rev());
+    if head >= n {
+        return None;
+    }
+    let d = (n - 1).max(1) as f64;
+    let t0 = if head_len > trim {
+        (head - 1) as f64 / d
+    } else {
+        0.0
+    };
+    let t1 = if tail_len > trim {
+        (n - tail) as f64 / d
+    } else {
+        1.0
+    };
+    if t0 == 0.0 && t1 == 1.0 {
+        return Some(*c);
+    }
+    if t1 <= t0 {
+        return None;
+    }
+    let (_, right) = split_cubic(c, t0);
+    let mid = if t1 < 1.0 {
+        split_cubic(&right, (t1 - t0) / (1.0 - t0)).0
+    } else {
+        right
+    };
+    (approx_length(&mid, 32) >= min_len).then_some(mid)
+}
+
+/// Splits a cubic where its direction turns by more than `angle` degrees
+/// over `window` of arc length; pieces shorter than `min_len` are not cut
+/// off.
+fn split_corners(c: &[P3; 4], angle: f64, window: f64, min_len: f64, depth: u32) -> Vec<[P3; 4]> {
+    let len = approx_length(c, 64);
+    if depth == 0 || len < 2.0 * min_len.max(window) {
+        return vec![*c];
+    }
+    let n = ((len * 4.0).ceil() as usize + 1).clamp(32, 4096);
+    let pts: Vec<P3> = sample(c, n).collect();
+    // Cumulative arc length, so that the window is measured along the curve
+    // (a cubic slows down in its bends).
+    let mut cum = Vec::with_capacity(n);
+    cum.push(0.0);
+    for w in pts.windows(2) {
+        let last = cum.last().copied().unwrap_or(0.0);
+        cum.push(last + dist2(&w[0], &w[1]).sqrt());
+    }
+    let half = window / 2.0;
+    let cos_lim = angle.to_radians().cos();
+    let mut best: Option<(f64, usize)> = None;
+    // Near an end the window is clipped (down to `END_ARM` on the short
+    // side), so that hooks at the ends are found too.
+    const END_ARM: f64 = 1.5;
+    for k in 1..n - 1 {
+        if cum[k] < END_ARM || cum[n - 1] - cum[k] < END_ARM {
+            continue;
+        }
+        let a = cum
+            .partition_point(|&x| x <= cum[k] - half)
+            .saturating_sub(1);
+        let b = cum.partition_point(|&x| x < cum[k] + half).min(n - 1);
+        let (Some(u), Some(v)) = (unit(&sub(&pts[k], &pts[a])), unit(&sub(&pts[b], &pts[k])))
+        else {
+            continue;
+        };
+        let cos = dot(&u, &v);
+        if cos < cos_lim && best.is_none_or(|(bc, _)| cos < bc) {
+            best = Some((cos, k));
+        }
+    }
+    let Some((_, k)) = best else {
+        return vec![*c];
+    };
+    let t = k as f64 / (n - 1) as f64;
+    let (l, r) = split_cubic(c, t);
+    // A piece too short to keep beyond a sharp turn is a hook: cut it off.
+    match (
+        approx_length(&l, 32) >= min_len,
+        approx_length(&r, 32) >= min_len,
+    ) {
+        (true, true) => {
+            let mut out = split_corners(&l, angle, window, min_len, depth - 1);
+            out.extend(split_corners(&r, angle, window, min_len, depth - 1));
+            out
+        }
+        (true, false) => split_corners(&l, angle, window, min_len, depth - 1),
+        (false, true) => split_corners(&r, angle, window, min_len, depth - 1),
+        (false, false) => vec![*c],
+    }
+}
+
+/// Curves and the junctions between their ends, during clean-up.
+struct Graph {
+    curves: Vec<Option<[P3; 4]>>,
+    /// Junction of each curve end (`[start, end]`).
+    at: Vec<[Option<usize>; 2]>,
+    junctions: Vec<Option<JunctionOut>>,
+}
+
+fn end_point(c: &[P3; 4], e: bool) -> P3 {
+    if e { c[3] } else { c[0] }
+}
+
+/// Unit direction leaving the curve at end `e` (pointing away from it).
+fn outward(c: &[P3; 4], e: bool) -> Option<P3> {
+    let d = if e {
+        cubic_tangent(c, 1.0)
+    } else {
+        scale(&cubic_tangent(c, 0.0), -1.0)
+    };
+    unit(&d).or_else(|| {
+        unit(&if e {
+            sub(&c[3], &c[0])
+        } else {
+            sub(&c[0], &c[3])
+        })
+    })
+}
+
+impl Graph {
+    /// Clusters curve ends closer than `radius` (single linkage) into
+    /// junctions placed where the ends' tangent lines meet, and snaps the ends
+    /// there.
+    fn build(curves: Vec<[P3; 4]>, radius: f64) -> Self {
+        let n = curves.len();
+        let ends: Vec<(usize, bool)> = (0..n).flat_map(|i| [(i, false), (i, true)]).collect();
+        let mut uf = UnionFind::new(ends.len());
+        let r2 = radius * radius;
+        for a in 0..ends.len() {
+            for b in a + 1..ends.len() {
+                let (pa, pb) = (
+                    end_point(&curves[ends[a].0], ends[a].1),
+                    end_point(&curves[ends[b].0], ends[b].1),
+                );
+                if dist2(&pa, &pb) <= r2 {
+                    uf.union(a, b);
+                }
+            }
+        }
+        let mut groups: Vec<Vec<usize>> = vec![Vec::new(); ends.len()];
+        for a in 0..ends.len() {
+            groups[uf.find(a)].push(a);
+        }
+        let mut g = Graph {
+            curves: curves.into_iter().map(Some).collect(),
+            at: vec![[None, None]; n],
+            junctions: Vec::new(),
+        };
+        for members in groups.into_iter().filter(|m| m.len() >= 2) {
+            let mut list: Vec<(usize, bool)> = members.iter().map(|&a| ends[a]).collect();
+            let mut pos = g.meeting_point(&list, radius);
+            // An end that would have to turn back to reach the meeting point
+            // is not part of this junction (it only passes near it).
+            let before = list.len();
+            list.retain(|&(c, e)| g.reaches(c, e, &pos));
+            if list.len() < 2 {
+                continue;
+            }
+            if list.len() < before {
+                pos = g.meeting_point(&list, radius);
+            }
+            let ji = g.junctions.len();
+            for &(c, e) in &list {
+                g.at[c][usize::from(e)] = Some(ji);
+                g.snap(c, e, pos);
+            }
+            g.junctions.push(Some(JunctionOut {
+                position: pos,
+                ends: list,
+            }));
+        }
+        g
+    }
+
+    /// Whether end `e` of curve `c` reaches `pos` without turning back: it is
+    /// close, or `pos` lies ahead of it (within 60 degrees of its outward
+    /// direction).
+    fn reaches(&self, c: usize, e: bool, pos: &P3) -> bool {
+        let Some(cv) = &self.curves[c] else {
+            return false;
+        };
+        let p = end_point(cv, e);
+        let to = sub(pos, &p);
+        let d = norm(&to);
+        if d <= 1.5 {
+            return true;
+        }
+        outward(cv, e).is_some_and(|u| dot(&u, &to) >= 0.5 * d)
+    }
+
+    /// Least-squares meeting point of the ends' tangent lines, regularised
+    /// towards the ends' mean (parallel tangents leave it free along them);
+    /// the mean when that point is not within `radius` of it.
+    fn meeting_point(&self, list: &[(usize, bool)], radius: f64) -> P3 {
+        let mut m = Moments::default();
+        let mut a = nalgebra::Matrix3::<f64>::zeros();
+        let mut rhs = nalgebra::Vector3::<f64>::zeros();
+        for &(c, e) in list {
+            let Some(cv) = &self.curves[c] else { continue };
+            let p = end_point(cv, e);
+            m.add(&p);
+            if let Some(d) = outward(cv, e) {
+                let d = nalgebra::Vector3::from(d);
+                let proj = nalgebra::Matrix3::identity() - d * d.transpose();
+                a += proj;
+                rhs += proj * nalgebra::Vector3::from(p);
+            }
+        }
+        let mean = m.mean();
+        let lambda = 0.05 * list.len() as f64;
+        a += nalgebra::Matrix3::identity() * lambda;
+        rhs += nalgebra::Vector3::from(mean) * lambda;
+        match a.lu().solve(&rhs) {
+            Some(x) if dist2(&[x.x, x.y, x.z], &mean) <= radius * radius => [x.x, x.y, x.z],
+            _ => mean,
+        }
+    }
+
+    /// Moves end `e` of curve `c` to `pos`, its neighbouring control point
+    /// along (so the end's tangent direction is kept).
+    fn snap(&mut self, c: usize, e: bool, pos: P3) {
+        if let Some(cv) = &mut self.curves[c] {
+            let (i, j) = if e { (3, 2) } else { (0, 1) };
+            let d = sub(&pos, &cv[i]);
+            cv[i] = pos;
+            cv[j] = add(&cv[j], &d);
+        }
+    }
+
+    /// Replaces pairs of curves that meet smoothly in a two-end junction by
+    /// one cubic, when that fits the points they explain about as well: the
+    /// mean point distance grows by at most `tol` (spacings).
+    fn merge_smooth(&mut self, targets: &[P3], radius: f64, tol: f64, smooth_angle: f64) {
+        let cos_lim = -(smooth_angle.to_radians().cos());
+        let mut owned = self.assign(targets, radius);
+        loop {
+            // The smoothest candidate first.
+            let mut cands: Vec<(f64, usize)> = Vec::new();
+            for (ji, j) in self.junctions.iter().enumerate() {
+                let Some(j) = j else { continue };
+                let [(a, ea), (b, eb)] = j.ends[..] else {
+                    continue;
+                };
+                if a == b {
+                    continue;
+                }
+                let (Some(ca), Some(cb)) = (&self.curves[a], &self.curves[b]) else {
+                    continue;
+                };
+                let (Some(ua), Some(ub)) = (outward(ca, ea), outward(cb, eb)) else {
+                    continue;
+                };
+                let cos = dot(&ua, &ub);
+                // Outward directions of a smooth join are opposite.
+                if cos <= cos_lim {
+                    cands.push((cos, ji));
+                }
+            }
+            cands.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
+            let mut merged = false;
+            for &(_, ji) in &cands {
+                if self.try_merge(ji, targets, &mut owned, tol) {
+                    merged = true;
+                    break;
+                }
+            }
+            if !merged {
+                return;
+            }
+        }
+    }
+
+    fn try_merge(&mut self, ji: usize, targets: &[P3], owned: &mut [Vec<u32>], tol: f64) -> bool {
+        let Some(j) = &self.junctions[ji] else {
+            return false;
+        };
+        let [(a, ea), (b, eb)] = j.ends[..] else {
+            return false;
+        };
+        let (Some(ca), Some(cb)) = (self.curves[a], self.curves[b]) else {
+            return false;
+        };
+        // Orient: a runs into the junction, b runs out of it.
+        let ca = if ea { ca } else { reverse(&ca) };
+        let cb = if eb { reverse(&cb) } else { cb };
+        let (ja, jb) = (self.at[a][usize::from(!ea)], self.at[b][usize::from(!eb)]);
+        if ja.is_some() && ja == jb {
+            return false; // a two-curve loop stays two curves
+        }
+        let mut pts = dense(&ca);
+        pts.pop();
+        pts.extend(dense(&cb));
+        let Some(m) = fit_cubic(&pts, ca[0], cb[3], 6) else {
+            return false;
+        };
+        // Never far from the pieces (a cheap guard), and judged on the data.
+        let ms = dense(&m);
+        let (mt, pt) = (KdIndex::new(&ms), KdIndex::new(&pts));
+        let far = 4.0 * tol.max(0.5);
+        let within = |from: &[P3], tree: &KdIndex| {
+            from.iter()
+                .all(|p| tree.nearest(p).is_some_and(|(_, d)| d <= far * far))
+        };
+        if !(within(&pts, &mt) && within(&ms, &pt)) {
+            return false;
+        }
+        let data: Vec<u32> = owned[a].iter().chain(&owned[b]).copied().collect();
+        if !data.is_empty()
+            && mean_distance(targets, &data, &mt) > mean_distance(targets, &data, &pt) + tol
+        {
+            return false;
+        }
+        let moved = std::mem::take(&mut owned[b]);
+        owned[a].extend(moved);
+        // a becomes the merged curve (start = a's far end, end = b's far end).
+        self.curves[a] = Some(m);
+        self.curves[b] = None;
+        self.junctions[ji] = None;
+        self.at[a] = [ja, jb];
+        self.at[b] = [None, None];
+        for (jx, new_end) in [(ja, false), (jb, true)] {
+            let Some(jx) = jx else { continue };
+            if let Some(jj) = &mut self.junctions[jx] {
+                for end in jj.ends.iter_mut() {
+                    if (end.0 == a && end.1 != ea) || (end.0 == b && end.1 != eb) {
+                        *end = (a, new_end);
+                    }
+                }
+            }
+        }
+        true
+    }
+
+    /// The targets each live curve explains: those whose nearest curve it is,
+    /// within `radius`.
+    fn assign(&self, targets: &[P3], radius: f64) -> Vec<Vec<u32>> {
+        let mut samples = Vec::new();
+        let mut owner = Vec::new();
+        for (i, c) in self.curves.iter().enumerate() {
+            if let Some(c) = c {
+                for p in dense(c) {
+                    samples.push(p);
+                    owner.push(i);
+                }
+            }
+        }
+        let mut out = vec![Vec::new(); self.curves.len()];
+        if samples.is_empty() {
+            return out;
+        }
+        let tree = KdIndex::new(&samples);
+        let r2 = radius * radius;
+        let hits: Vec<Option<usize>> = targets
+            .par_iter()
+            .map(|t| {
+                tree.nearest(t)
+                    .filter(|&(_, d2)| d2 <= r2)
+                    .map(|(k, _)| owner[k])
+            })
+            .collect();
+        for (i, h) in hits.into_iter().enumerate() {
+            if let Some(c) = h {
+                out[c].push(i as u32);
+            }
+        }
+        out
+    }
+
+    /// Stage 2 again on the live curves, each junction's ends tied together.
+    fn refine(
+        &mut self,
+        targets: &Targets,
+        cfg: &CleanupConfig,
+        stage2: &Stage2Config,
+        seed: u64,
+        progress: &mut dyn FnMut(usize, usize),
+    ) {
+        let live: Vec<usize> = (0..self.curves.len())
+            .filter(|&i| self.curves[i].is_some())
+            .collect();
+        let mut slot = vec![usize::MAX; self.curves.len()];
+        for (k, &i) in live.iter().enumerate() {
+            slot[i] = k;
+        }
+        let curves: Vec<[P3; 4]> = live.iter().filter_map(|&i| self.curves[i]).collect();
+        let ties: Vec<Vec<usize>> = self
+            .junctions
+            .iter()
+            .flatten()
+            .map(|j| {
+                j.ends
+                    .iter()
+                    .filter(|e| slot[e.0] != usize::MAX)
+                    .map(|&(c, e)| 4 * slot[c] + if e { 3 } else { 0 })
+                    .collect::<Vec<usize>>()
+            })
+            .filter(|g| g.len() >= 2)
+            .collect();
+        let rcfg = Stage2Config {
+            steps: cfg.refine_steps,
+            lr: cfg.refine_lr,
+            final_lr: cfg.refine_lr / 100.0,
+            ..*stage2
+        };
+        let out = super::stage2::refine(&curves, targets, &rcfg, &ties, seed, 4, progress);
+        for (&i, c) in live.iter().zip(out) {
+            self.curves[i] = Some(c);
+        }
+        for j in self.junctions.iter_mut().flatten() {
+            if let Some(&(c, e)) = j.ends.first()
+                && let Some(cv) = &self.curves[c]
+            {
+                j.position = end_point(cv, e);
+            }
+        }
+    }
+
+    /// Compacts indices and turns cubics into lines where the chord fits
+    /// the points they explain about as well (mean distance at most
+    /// `line_tol` more).
+    fn finish(self, targets: &[P3], radius: f64, line_tol: Option<f64>) -> Cleaned {
+        let owned = match line_tol {
+            Some(_) => self.assign(targets, radius),
+            None => Vec::new(),
+        };
+        let mut index = vec![usize::MAX; self.curves.len()];
+        let mut curves = Vec::new();
+        for (i, c) in self.curves.iter().enumerate() {
+            let Some(c) = c else { continue };
+            index[i] = curves.len();
+            let straight = line_tol.is_some_and(|tol| {
+                let chord = [c[0], c[3]];
+                if !(norm(&sub(&c[3], &c[0])) > 0.0) {
+                    return false;
+                }
+                let cs = KdIndex::new(&dense(c));
+                let ls = KdIndex::new(&dense(&chord));
+                // The chord also has to stay near the cubic (a guard for
+                // curves with little data).
+                let far = 4.0 * tol.max(0.5);
+                dense(c)
+                    .iter()
+                    .all(|p| seg_dist2(p, &c[0], &c[3]) <= far * far)
+                    && mean_distance(targets, &owned[i], &ls)
+                        <= mean_distance(targets, &owned[i], &cs) + tol
+            });
+            curves.push(if straight {
+                Piece::Line([c[0], c[3]])
+            } else {
+                Piece::Cubic(*c)
+            });
+        }
+        let junctions = self
+            .junctions
+            .into_iter()
+            .flatten()
+            .filter_map(|j| {
+                let ends: Vec<(usize, bool)> = j
+                    .ends
+                    .iter()
+                    .filter(|e| index[e.0] != usize::MAX)
+                    .map(|&(c, e)| (index[c], e))
+                    .collect();
+                (ends.len() >= 2).then_some(JunctionOut {
+                    position: j.position,
+                    ends,
+                })
+            })
+            .collect();
+        Cleaned { curves, junctions }
+    }
+}
+
+/// Mean distance from the points `idx` of `targets` to the samples in `tree`
+/// (0 for no points).
+fn mean_distance(targets: &[P3], idx: &[u32], tree: &KdIndex) -> f64 {
+    if idx.is_empty() {
+        return 0.0;
+    }
+    idx.iter()
+        .map(|&i| {
+            tree.nearest(&targets[i as usize])
+                .map_or(0.0, |(_, d2)| d2.sqrt())
+        })
+        .sum::<f64>()
+        / idx.len() as f64
+}
+
+fn reverse(c: &[P3; 4]) -> [P3; 4] {
+    [c[3], c[2], c[1], c[0]]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_bent_cubic_is_split_at_its_corner() {
+        // An L: (0,0,0) -> (30,0,0) -> (30,30,0) as one cubic (rounded at
+        // the corner, as stage 2 leaves a cubic bent around one).
+        let c = [
+            [0.0, 0.0, 0.0],
+            [30.0, 0.0, 0.0],
+            [30.0, 0.0, 0.0],
+            [30.0, 30.0, 0.0],
+        ];
+        let parts = split_corners(&c, 20.0, 8.0, 2.0, 1);
+        assert_eq!(parts.len(), 2, "{parts:?}");
+        let m = parts[0][3];
+        assert!(dist2(&m, &[30.0, 0.0, 0.0]) < 36.0, "{m:?}");
+        // A gentle arc is left alone.
+        let arc = [
+            [0.0, 0.0, 0.0],
+            [5.0, 1.0, 0.0],
+            [10.0, 1.0, 0.0],
+            [15.0, 0.0, 0.0],
+        ];
+        assert_eq!(split_corners(&arc, 20.0, 8.0, 2.0, 1).len(), 1);
+    }
+
+    #[test]
+    fn ends_that_meet_share_a_junction_at_the_corner() {
+        // Three lines stopping short of the corner (0,0,0).
+        let line = |a: P3, b: P3| {
+            let d = sub(&b, &a);
+            [
+                a,
+                add(&a, &scale(&d, 1.0 / 3.0)),
+                add(&a, &scale(&d, 2.0 / 3.0)),
+                b,
+            ]
+        };
+        let curves = vec![
+            line([1.0, 0.0, 0.0], [20.0, 0.0, 0.0]),
+            line([0.0, 1.2, 0.0], [0.0, 20.0, 0.0]),
+            line([0.0, 0.0, 20.0], [0.0, 0.0, 0.8]),
+        ];
+        let g = Graph::build(curves, 4.0);
+        let pts: Vec<P3> = (1..20)
+            .flat_map(|i| {
+                let f = i as f64;
+                [[f, 0.0, 0.0], [0.0, f, 0.0], [0.0, 0.0, f]]
+            })
+            .collect();
+        let out = g.finish(&pts, 3.0, Some(0.05));
+        assert_eq!(out.junctions.len(), 1);
+        let j = &out.junctions[0];
+        assert_eq!(j.ends.len(), 3);
+        assert!(norm(&j.position) < 0.1, "{:?}", j.position);
+        assert!(out.curves.iter().all(|c| matches!(c, Piece::Line(_))));
+        assert_eq!(out.closed_chains(), 0);
+    }
+}

@@ -1,0 +1,870 @@
+//! The curve fitter: 3D edge points in, parametric curves out.
+//!
+//! The method follows the original NEF fitter (paper section 3.2) in two
+//! stages, with optional extras around it:
+//!
+//! 1. **thinning** (optional): move every point onto the local centreline
+//!    of the tube the edge points form;
+//! 2. **stage 1, fit and drop**: find one line at a time, delete the points
+//!    it explains, keep it if it explained enough of them; either the
+//!    original initialisation (a point at the centroid of the remaining
+//!    points, then 400 Adam steps on a chamfer loss) or a data-driven one
+//!    (the best PCA line grown from a few random seeds);
+//! 3. **stage 2, joint refinement**: every line becomes a cubic Bezier and
+//!    all of them are optimised together against all points (chamfer loss
+//!    plus an attraction between nearby curve ends);
+//! 4. **clean-up** (optional): drop curves with too little support and
+//!    near-duplicates, split curves at sharp corners, snap ends that meet
+//!    into shared [`Junction`](crate::Junction)s, merge smooth chains into
+//!    fewer cubics and turn straight cubics into lines.
+//!
+//! All lengths of the configuration are multiples of the **point spacing**
+//! (by default the median nearest-neighbour distance of the input), so the
+//! fitter behaves the same at any scale and on points that are not on a
+//! grid. The original's constants were given in voxels of its 256 grid,
+//! whose points are one voxel apart: they carry over unchanged.
+//!
+//! Every random choice is drawn from generators seeded by
+//! [`FitConfig::seed`] and split into independent streams per stage, step
+//! and chunk, so the result does not depend on the number of threads.
+
+mod cleanup;
+mod geom;
+mod index;
+mod optim;
+mod stage1;
+mod stage2;
+mod thin;
+
+use std::time::{Duration, Instant};
+
+use nalgebra::Point3;
+use serde::Serialize;
+
+use crate::{Curve, CurveEnd, CurveError, CurveSet, End, Junction, KindCounts};
+use index::P3;
+
+/// Something that turns 3D edge points (world frame) into curves. The
+/// default implementation is [`NefFitter`]; other fitters can slot in
+/// wherever a `&dyn CurveFitter` is taken.
+pub trait CurveFitter {
+    /// Fits curves to `points`.
+    ///
+    /// # Errors
+    /// Whatever the fitter refuses: see [`fit`] for the default one.
+    fn fit(&self, points: &[Point3<f64>]) -> Result<CurveSet, CurveError>;
+}
+
+/// The default fitter: [`fit`] with a configuration.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct NefFitter {
+    /// The settings.
+    pub config: FitConfig,
+}
+
+impl NefFitter {
+    /// A fitter with the given settings.
+    pub fn new(config: FitConfig) -> Self {
+        Self { config }
+    }
+}
+
+impl CurveFitter for NefFitter {
+    fn fit(&self, points: &[Point3<f64>]) -> Result<CurveSet, CurveError> {
+        fit(points, &self.config).map(|o| o.curves)
+    }
+}
+
+/// All settings of the fitter. Lengths are in multiples of the point
+/// spacing; see the module documentation.
+///
+/// [`FitConfig::default`] is the best setting measured (see
+/// `docs/curve-fitting.md`); [`FitConfig::original`] reproduces the original
+/// NEF fitter.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FitConfig {
+    /// Seed of every random choice: the same seed gives the same curves.
+    pub seed: u64,
+    /// The point spacing in world units; `None` estimates it as the median
+    /// distance from a point to its nearest distinct neighbour.
+    pub spacing: Option<f64>,
+    /// Thinning before fitting; `None` fits the points as they are.
+    pub thinning: Option<ThinningConfig>,
+    /// Stage 1: fit and drop lines.
+    pub stage1: Stage1Config,
+    /// Stage 2: joint refinement of cubics.
+    pub stage2: Stage2Config,
+    /// Clean-up after stage 2; `None` returns stage 2's cubics as they are.
+    pub cleanup: Option<CleanupConfig>,
+}
+
+/// Thinning: project each point onto the principal line of its neighbours.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ThinningConfig {
+    /// Neighbourhood radius (spacings); about the tube's radius or more.
+    pub radius: f64,
+    /// Rounds of projection.
+    pub iterations: usize,
+}
+
+/// How stage 1 starts each line.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LineInit {
+    /// The original: both ends at the centroid of the remaining points,
+    /// then [`Stage1Config::steps`] Adam steps against all remaining points.
+    Centroid,
+    /// Data-driven: the best of `candidates` lines grown from random seeds
+    /// (the PCA line of a seed's neighbourhood, then the PCA line of the run
+    /// of points along it), polished by [`Stage1Config::steps`] Adam steps
+    /// against the points near it.
+    Ransac {
+        /// Seeds tried per line.
+        candidates: usize,
+        /// Neighbourhood radius of a seed (spacings).
+        seed_radius: f64,
+        /// Points this close to the line are on it (spacings).
+        inlier_distance: f64,
+        /// Largest gap along the line inside one run (spacings).
+        max_gap: f64,
+        /// A seed needs more neighbours than this within `seed_radius`
+        /// (keeps isolated outliers from seeding lines).
+        min_seed_neighbours: usize,
+        /// Stop after this many rounds in a row without a supported line.
+        max_failures: usize,
+        /// A line is refused when the RMS distance of its points from it
+        /// exceeds this fraction of `inlier_distance`: points filling the
+        /// whole search cylinder (0.71 for an even spread) are scatter, not
+        /// the tube around an edge. 1 or more disables the check.
+        max_spread: f64,
+    },
+    /// Data-driven, for curved edges too: trace the tube's centreline from
+    /// the most line-like remaining point (the centroid of each
+    /// cross-section, stepping along the local PCA direction, both ways,
+    /// until the points end or the path turns sharply), then cut the traced
+    /// path into lines (Douglas-Peucker) and polish them with
+    /// [`Stage1Config::steps`] Adam steps against the points near them.
+    Trace {
+        /// Neighbourhood radius of the PCA and the cross-sections (spacings).
+        radius: f64,
+        /// Step along the path (spacings).
+        step: f64,
+        /// The path stops where its direction turns by more than this many
+        /// degrees in one step.
+        max_turn: f64,
+        /// Largest distance of the path from its lines (spacings).
+        split_tolerance: f64,
+        /// A seed needs more neighbours than this within `radius`.
+        min_seed_neighbours: usize,
+    },
+}
+
+/// How many samples each curve gets in stage 2.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SampleCount {
+    /// The same number on every curve (the original: 100).
+    Fixed(usize),
+    /// In proportion to the curve's initial length, clamped.
+    PerLength {
+        /// Samples per spacing of length.
+        per_spacing: f64,
+        /// Fewest samples per curve.
+        min: usize,
+        /// Most samples per curve.
+        max: usize,
+    },
+}
+
+/// Stage 1 settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stage1Config {
+    /// How each line starts.
+    pub init: LineInit,
+    /// Most rounds (lines tried).
+    pub max_rounds: usize,
+    /// Adam steps per line.
+    pub steps: usize,
+    /// Adam learning rate (spacings).
+    pub lr: f64,
+    /// Weight of the curve-to-points chamfer term.
+    pub gamma: f64,
+    /// Uniform-t samples of a line.
+    pub samples: usize,
+    /// Noisy copies of each sample.
+    pub copies: usize,
+    /// Standard deviation of the sample noise per coordinate (spacings).
+    pub noise_sigma: f64,
+    /// Points within this distance of a fitted line are deleted (spacings).
+    pub delete_radius: f64,
+    /// A line is kept only if it deleted more points than this.
+    pub min_support: usize,
+    /// Stop when fewer points than this remain.
+    pub stop_below: usize,
+}
+
+/// Stage 2 settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stage2Config {
+    /// Adam steps.
+    pub steps: usize,
+    /// Learning rate at the first step (spacings).
+    pub lr: f64,
+    /// Learning rate at the last step (cosine decay; equal to `lr` for a
+    /// constant rate, as in the original).
+    pub final_lr: f64,
+    /// Weight of the curve-to-points chamfer term.
+    pub gamma: f64,
+    /// Samples per curve.
+    pub samples: SampleCount,
+    /// Noisy copies of each sample.
+    pub copies: usize,
+    /// Standard deviation of the sample noise per coordinate (spacings).
+    pub noise_sigma: f64,
+    /// Weight of the endpoint attraction (per spacing of distance).
+    pub endpoint_weight: f64,
+    /// Only ends closer than this attract each other (spacings).
+    pub endpoint_radius: f64,
+    /// Whether a curve's own two ends attract each other.
+    pub endpoint_same_curve: bool,
+    /// Points farther than this from every curve sample are left out of the
+    /// points-to-curve term (spacings); `None` keeps all (the original).
+    pub truncate: Option<f64>,
+    /// Average the points on a grid of this cell size (spacings) into
+    /// weighted targets before stage 2: far fewer targets, almost the same
+    /// loss; `None` uses every point (the original).
+    pub target_cell: Option<f64>,
+}
+
+/// Clean-up settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CleanupConfig {
+    /// A curve needs at least this many points whose nearest curve it is
+    /// (within `support_radius`).
+    pub min_support: usize,
+    /// Radius of the support count (spacings).
+    pub support_radius: f64,
+    /// Shortest curve kept (spacings).
+    pub min_length: f64,
+    /// A curve is a duplicate when `duplicate_fraction` of its samples lie
+    /// within this distance of a better supported curve (spacings).
+    pub duplicate_distance: f64,
+    /// See `duplicate_distance`.
+    pub duplicate_fraction: f64,
+    /// Cut back a curve's end where it runs along a better supported curve
+    /// (within `trim_distance`) for longer than this (spacings), and drop a
+    /// curve that does so all along; `None` never trims.
+    pub trim_overlap: Option<f64>,
+    /// See `trim_overlap` (spacings): about a tube's width, so that two
+    /// curves sharing one tube are caught.
+    pub trim_distance: f64,
+    /// Split a cubic where its direction turns by more than this many
+    /// degrees within `corner_window`; `None` never splits.
+    pub corner_angle: Option<f64>,
+    /// Arc length over which a corner's turn is measured (spacings).
+    pub corner_window: f64,
+    /// Curve ends this close together meet in a junction (spacings).
+    pub junction_radius: f64,
+    /// Merge two curves meeting smoothly in a two-curve junction into one
+    /// cubic if that raises the mean distance of the points they explain by
+    /// at most this much (spacings); `None` never merges.
+    pub merge_tolerance: Option<f64>,
+    /// Largest turn (degrees) at a junction that still counts as smooth.
+    pub smooth_angle: f64,
+    /// Replace a cubic by its chord when that raises the mean distance of
+    /// the points it explains by at most this much (spacings); `None` keeps
+    /// every curve a cubic.
+    pub line_tolerance: Option<f64>,
+    /// Adam steps of a final refinement that keeps junctions shared (same
+    /// settings as stage 2 otherwise); 0 for none.
+    pub refine_steps: usize,
+    /// Learning rate of the final refinement (spacings; cosine decay to a
+    /// hundredth of it).
+    pub refine_lr: f64,
+}
+
+impl Default for FitConfig {
+    /// The best setting measured on the original NEF's point cloud of ABC
+    /// object 00000006 (see `docs/curve-fitting.md`).
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            spacing: None,
+            thinning: None,
+            stage1: Stage1Config {
+                init: LineInit::Ransac {
+                    candidates: 24,
+                    seed_radius: 4.0,
+                    inlier_distance: 3.0,
+                    max_gap: 3.0,
+                    min_seed_neighbours: 5,
+                    max_failures: 3,
+                    max_spread: 0.66,
+                },
+                steps: 0,
+                ..Stage1Config::original()
+            },
+            stage2: Stage2Config {
+                steps: 450,
+                final_lr: 0.1,
+                samples: SampleCount::Fixed(30),
+                endpoint_radius: 1.0,
+                target_cell: Some(1.5),
+                ..Stage2Config::original()
+            },
+            cleanup: Some(CleanupConfig::default()),
+        }
+    }
+}
+
+impl Default for CleanupConfig {
+    fn default() -> Self {
+        Self {
+            min_support: 20,
+            support_radius: 3.0,
+            min_length: 3.0,
+            duplicate_distance: 2.0,
+            duplicate_fraction: 0.8,
+            trim_overlap: Some(14.0),
+            trim_distance: 3.5,
+            corner_angle: Some(30.0),
+            corner_window: 12.0,
+            junction_radius: 4.0,
+            merge_tolerance: Some(0.05),
+            smooth_angle: 25.0,
+            line_tolerance: Some(0.05),
+            refine_steps: 150,
+            refine_lr: 0.2,
+        }
+    }
+}
+
+impl Stage1Config {
+    /// The original's stage 1: 100 rounds of 400 Adam steps at lr 0.5 with
+    /// gamma 5, 100 samples x 5 noisy copies (variance 0.5), deletion radius
+    /// 4, more than 20 deleted points to keep a line, stop below 20 points.
+    pub fn original() -> Self {
+        Self {
+            init: LineInit::Centroid,
+            max_rounds: 100,
+            steps: 400,
+            lr: 0.5,
+            gamma: 5.0,
+            samples: 100,
+            copies: 5,
+            noise_sigma: 0.5f64.sqrt(),
+            delete_radius: 4.0,
+            min_support: 20,
+            stop_below: 20,
+        }
+    }
+}
+
+impl Stage2Config {
+    /// The original's stage 2: 1000 Adam steps at lr 0.5 with gamma 1, 100
+    /// samples x 5 noisy copies per curve, endpoint term 0.01 within 4.
+    pub fn original() -> Self {
+        Self {
+            steps: 1000,
+            lr: 0.5,
+            final_lr: 0.5,
+            gamma: 1.0,
+            samples: SampleCount::Fixed(100),
+            copies: 5,
+            noise_sigma: 0.5f64.sqrt(),
+            endpoint_weight: 0.01,
+            endpoint_radius: 4.0,
+            endpoint_same_curve: true,
+            truncate: None,
+            target_cell: None,
+        }
+    }
+}
+
+impl FitConfig {
+    /// The original NEF fitter (paper section 3.2 and its official
+    /// settings): centroid-initialised fit-and-drop lines, then 1000 steps
+    /// of joint cubic refinement; no thinning, no clean-up.
+    pub fn original() -> Self {
+        Self {
+            seed: 0,
+            spacing: None,
+            thinning: None,
+            stage1: Stage1Config::original(),
+            stage2: Stage2Config::original(),
+            cleanup: None,
+        }
+    }
+
+    /// The fewest points this configuration accepts: enough to keep one
+    /// line.
+    pub fn min_points(&self) -> usize {
+        self.stage1.min_support + 1
+    }
+
+    /// Checks every setting.
+    ///
+    /// # Errors
+    /// [`CurveError::InvalidConfig`] naming the first bad setting.
+    pub fn validate(&self) -> Result<(), CurveError> {
+        let pos = |name: &str, v: f64| {
+            if v > 0.0 && v.is_finite() {
+                Ok(())
+            } else {
+                Err(CurveError::config(format!(
+                    "{name} must be a positive number, got {v}"
+                )))
+            }
+        };
+        let nonneg = |name: &str, v: f64| {
+            if v >= 0.0 && v.is_finite() {
+                Ok(())
+            } else {
+                Err(CurveError::config(format!(
+                    "{name} must be a non-negative number, got {v}"
+                )))
+            }
+        };
+        if let Some(s) = self.spacing {
+            pos("spacing", s)?;
+        }
+        if let Some(t) = &self.thinning {
+            pos("thinning.radius", t.radius)?;
+        }
+        let s1 = &self.stage1;
+        pos("stage1.lr", s1.lr)?;
+        nonneg("stage1.gamma", s1.gamma)?;
+        nonneg("stage1.noise_sigma", s1.noise_sigma)?;
+        pos("stage1.delete_radius", s1.delete_radius)?;
+        if s1.samples < 2 {
+            return Err(CurveError::config("stage1.samples must be at least 2"));
+        }
+        match s1.init {
+            LineInit::Centroid => {}
+            LineInit::Ransac {
+                seed_radius,
+                inlier_distance,
+                max_gap,
+                ..
+            } => {
+                pos("stage1.init.seed_radius", seed_radius)?;
+                pos("stage1.init.inlier_distance", inlier_distance)?;
+                pos("stage1.init.max_gap", max_gap)?;
+            }
+            LineInit::Trace {
+                radius,
+                step,
+                max_turn,
+                split_tolerance,
+                ..
+            } => {
+                pos("stage1.init.radius", radius)?;
+                pos("stage1.init.step", step)?;
+                pos("stage1.init.max_turn", max_turn)?;
+                pos("stage1.init.split_tolerance", split_tolerance)?;
+            }
+        }
+        let s2 = &self.stage2;
+        pos("stage2.lr", s2.lr)?;
+        pos("stage2.final_lr", s2.final_lr)?;
+        nonneg("stage2.gamma", s2.gamma)?;
+        nonneg("stage2.noise_sigma", s2.noise_sigma)?;
+        nonneg("stage2.endpoint_weight", s2.endpoint_weight)?;
+        nonneg("stage2.endpoint_radius", s2.endpoint_radius)?;
+        if let Some(t) = s2.truncate {
+            pos("stage2.truncate", t)?;
+        }
+        if let Some(t) = s2.target_cell {
+            pos("stage2.target_cell", t)?;
+        }
+        if let SampleCount::PerLength { per_spacing, .. } = s2.samples {
+            pos("stage2.samples.per_spacing", per_spacing)?;
+        }
+        if let Some(c) = &self.cleanup {
+            pos("cleanup.support_radius", c.support_radius)?;
+            nonneg("cleanup.min_length", c.min_length)?;
+            nonneg("cleanup.duplicate_distance", c.duplicate_distance)?;
+            nonneg("cleanup.duplicate_fraction", c.duplicate_fraction)?;
+            nonneg("cleanup.trim_distance", c.trim_distance)?;
+            pos("cleanup.corner_window", c.corner_window)?;
+            nonneg("cleanup.junction_radius", c.junction_radius)?;
+            nonneg("cleanup.smooth_angle", c.smooth_angle)?;
+            pos("cleanup.refine_lr", c.refine_lr)?;
+            if let Some(a) = c.corner_angle {
+                pos("cleanup.corner_angle", a)?;
+            }
+            if let Some(m) = c.merge_tolerance {
+                pos("cleanup.merge_tolerance", m)?;
+            }
+            if let Some(l) = c.line_tolerance {
+                pos("cleanup.line_tolerance", l)?;
+            }
+            if let Some(t) = c.trim_overlap {
+                pos("cleanup.trim_overlap", t)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Progress reports of [`fit_with_progress`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FitProgress {
+    /// Thinning started.
+    Thinning,
+    /// A stage-1 round finished.
+    Stage1 {
+        /// Rounds so far.
+        round: usize,
+        /// Lines kept so far.
+        lines: usize,
+        /// Points not yet explained.
+        remaining: usize,
+    },
+    /// A stage-2 step finished.
+    Stage2 {
+        /// Steps so far.
+        step: usize,
+        /// Steps in all.
+        steps: usize,
+    },
+    /// Clean-up started (it includes the final refinement, if any).
+    Cleanup,
+}
+
+/// Wall-clock time of each stage, in seconds.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct StageTimes {
+    /// Checks, spacing estimate and thinning.
+    pub prepare: f64,
+    /// Stage 1.
+    pub stage1: f64,
+    /// Stage 2.
+    pub stage2: f64,
+    /// Clean-up.
+    pub cleanup: f64,
+    /// Everything.
+    pub total: f64,
+}
+
+/// What a fit produced besides the curves.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FitStats {
+    /// Input points.
+    pub points: usize,
+    /// The point spacing used, in world units.
+    pub spacing: f64,
+    /// Stage-1 rounds run.
+    pub stage1_rounds: usize,
+    /// Lines stage 1 kept.
+    pub stage1_lines: usize,
+    /// Lines in the final set.
+    pub lines: usize,
+    /// Cubics in the final set.
+    pub cubics: usize,
+    /// Junctions in the final set.
+    pub junctions: usize,
+    /// Closed chains (loops of curves joined end to end, such as a circle).
+    pub closed_chains: usize,
+    /// Input points within stage 1's deletion radius of a final curve.
+    pub points_explained: usize,
+    /// `points_explained / points`.
+    pub explained_fraction: f64,
+    /// Mean distance from an input point to the nearest curve, in spacings.
+    pub point_to_curve: f64,
+    /// Mean distance from a curve point to the nearest input point, in
+    /// spacings.
+    pub curve_to_point: f64,
+    /// Time per stage.
+    pub seconds: StageTimes,
+}
+
+impl FitStats {
+    /// The curve counts by kind.
+    pub fn counts(&self) -> KindCounts {
+        KindCounts {
+            lines: self.lines,
+            cubics: self.cubics,
+            polylines: 0,
+        }
+    }
+}
+
+/// The result of [`fit`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct FitOutput {
+    /// The curves (world frame) with their junctions.
+    pub curves: CurveSet,
+    /// Counts, timings and coverage.
+    pub stats: FitStats,
+}
+
+/// Fits curves to 3D edge points (world frame) with the given settings.
+///
+/// # Errors
+/// [`CurveError::NoPoints`], [`CurveError::TooFewPoints`] (fewer than
+/// [`FitConfig::min_points`]), [`CurveError::NonFinitePoint`],
+/// [`CurveError::DegenerateCloud`] (no spacing can be estimated) and
+/// [`CurveError::InvalidConfig`].
+pub fn fit(points: &[Point3<f64>], config: &FitConfig) -> Result<FitOutput, CurveError> {
+    fit_with_progress(points, config, &mut |_| {})
+}
+
+/// [`fit`], reporting progress to `progress` (called on the calling thread).
+///
+/// # Errors
+/// As [`fit`].
+pub fn fit_with_progress(
+    points: &[Point3<f64>],
+    config: &FitConfig,
+    progress: &mut dyn FnMut(FitProgress),
+) -> Result<FitOutput, CurveError> {
+    let t_start = Instant::now();
+    config.validate()?;
+    check_points(points, config.min_points())?;
+    let spacing = match config.spacing {
+        Some(s) => s,
+        None => estimate_spacing(points)?,
+    };
+    let frame = LocalFrame::new(points, spacing);
+    let local: Vec<P3> = points.iter().map(|p| frame.to_local(p)).collect();
+    let targets = match &config.thinning {
+        Some(t) => {
+            progress(FitProgress::Thinning);
+            thin::thin(&local, t.radius, t.iterations)
+        }
+        None => local.clone(),
+    };
+    let t_prepare = t_start.elapsed();
+
+    let t = Instant::now();
+    let s1 = stage1::run(&targets, &config.stage1, config.seed, progress);
+    let t_stage1 = t.elapsed();
+
+    let t = Instant::now();
+    let stage2_targets = match config.stage2.target_cell {
+        Some(cell) => optim::Targets::averaged(&targets, cell),
+        None => optim::Targets::new(targets.clone()),
+    }
+    .with_lookup();
+    let cubics: Vec<[P3; 4]> = s1
+        .lines
+        .iter()
+        .map(|l| {
+            let d = index::sub(&l[1], &l[0]);
+            [
+                l[0],
+                geom::add(&l[0], &geom::scale(&d, 1.0 / 3.0)),
+                geom::add(&l[0], &geom::scale(&d, 2.0 / 3.0)),
+                l[1],
+            ]
+        })
+        .collect();
+    let cubics = stage2::refine(
+        &cubics,
+        &stage2_targets,
+        &config.stage2,
+        &[],
+        config.seed,
+        3,
+        &mut |step, steps| progress(FitProgress::Stage2 { step, steps }),
+    );
+    let t_stage2 = t.elapsed();
+
+    let t = Instant::now();
+    let result = match &config.cleanup {
+        Some(c) => {
+            progress(FitProgress::Cleanup);
+            cleanup::run(
+                cubics,
+                &targets,
+                &stage2_targets,
+                c,
+                &config.stage2,
+                config.seed,
+                &mut |_, _| {},
+            )
+        }
+        None => cleanup::Cleaned::plain(cubics),
+    };
+    let t_cleanup = t.elapsed();
+
+    let quality = cleanup::measure(&result, &local, config.stage1.delete_radius);
+    let explained = quality.explained;
+    let set = frame.to_world_set(&result);
+    let counts = set.count_by_kind();
+    let stats = FitStats {
+        points: points.len(),
+        spacing,
+        stage1_rounds: s1.rounds,
+        stage1_lines: s1.lines.len(),
+        lines: counts.lines,
+        cubics: counts.cubics,
+        junctions: set.junctions.len(),
+        closed_chains: result.closed_chains(),
+        points_explained: explained,
+        explained_fraction: explained as f64 / points.len() as f64,
+        point_to_curve: quality.point_to_curve,
+        curve_to_point: quality.curve_to_point,
+        seconds: StageTimes {
+            prepare: secs(t_prepare),
+            stage1: secs(t_stage1),
+            stage2: secs(t_stage2),
+            cleanup: secs(t_cleanup),
+            total: secs(t_start.elapsed()),
+        },
+    };
+    Ok(FitOutput { curves: set, stats })
+}
+
+fn secs(d: Duration) -> f64 {
+    d.as_secs_f64()
+}
+
+fn check_points(points: &[Point3<f64>], needed: usize) -> Result<(), CurveError> {
+    if points.is_empty() {
+        return Err(CurveError::NoPoints);
+    }
+    if let Some(index) = points.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
+        return Err(CurveError::NonFinitePoint { index });
+    }
+    if points.len() < needed {
+        return Err(CurveError::TooFewPoints {
+            found: points.len(),
+            needed,
+        });
+    }
+    if points.len() > u32::MAX as usize {
+        return Err(CurveError::config(format!(
+            "{} points is more than the fitter's limit of {}",
+            points.len(),
+            u32::MAX
+        )));
+    }
+    Ok(())
+}
+
+/// The median distance from a point to its nearest distinct neighbour (the
+/// voxel size for points on a grid).
+///
+/// # Errors
+/// [`CurveError::NoPoints`], [`CurveError::NonFinitePoint`], and
+/// [`CurveError::DegenerateCloud`] when fewer than two distinct points exist.
+pub fn estimate_spacing(points: &[Point3<f64>]) -> Result<f64, CurveError> {
+    use rayon::prelude::*;
+    check_points(points, 1)?;
+    let raw: Vec<P3> = points.iter().map(|p| [p.x, p.y, p.z]).collect();
+    let tree =
+        kiddo::immutable::float::kdtree::ImmutableKdTree::<f64, u32, 3, 32>::new_from_slice(&raw);
+    // The nearest few, so duplicates of a point do not hide its neighbour.
+    let k = std::num::NonZero::new(8).unwrap_or(std::num::NonZero::<usize>::MIN);
+    let mut d: Vec<f64> = raw
+        .par_iter()
+        .filter_map(|q| {
+            tree.nearest_n::<kiddo::SquaredEuclidean>(q, k)
+                .into_iter()
+                .map(|n| n.distance)
+                .find(|&d2| d2 > 0.0)
+                .map(f64::sqrt)
+        })
+        .collect();
+    if d.is_empty() {
+        return Err(CurveError::DegenerateCloud {
+            detail: "all points coincide".into(),
+        });
+    }
+    let mid = d.len() / 2;
+    let (_, m, _) = d.select_nth_unstable_by(mid, f64::total_cmp);
+    let m = *m;
+    if !(m > 0.0 && m.is_finite()) {
+        return Err(CurveError::DegenerateCloud {
+            detail: format!("the median point spacing is {m}"),
+        });
+    }
+    Ok(m)
+}
+
+/// Thins a point cloud (world frame): see [`ThinningConfig`]. `spacing`
+/// `None` estimates it.
+///
+/// # Errors
+/// As [`estimate_spacing`], plus [`CurveError::InvalidConfig`].
+pub fn thin_points(
+    points: &[Point3<f64>],
+    config: &ThinningConfig,
+    spacing: Option<f64>,
+) -> Result<Vec<Point3<f64>>, CurveError> {
+    check_points(points, 1)?;
+    if !(config.radius > 0.0 && config.radius.is_finite()) {
+        return Err(CurveError::config("thinning radius must be positive"));
+    }
+    let spacing = match spacing {
+        Some(s) if s > 0.0 && s.is_finite() => s,
+        Some(s) => {
+            return Err(CurveError::config(format!(
+                "spacing must be positive, got {s}"
+            )));
+        }
+        None => estimate_spacing(points)?,
+    };
+    let frame = LocalFrame::new(points, spacing);
+    let local: Vec<P3> = points.iter().map(|p| frame.to_local(p)).collect();
+    Ok(thin::thin(&local, config.radius, config.iterations)
+        .iter()
+        .map(|q| frame.to_world(q))
+        .collect())
+}
+
+/// World <-> normalised frame: centred on the centroid, one unit = one
+/// spacing.
+struct LocalFrame {
+    origin: Point3<f64>,
+    spacing: f64,
+}
+
+impl LocalFrame {
+    fn new(points: &[Point3<f64>], spacing: f64) -> Self {
+        let n = points.len().max(1) as f64;
+        let sum = points
+            .iter()
+            .fold(nalgebra::Vector3::zeros(), |s, p| s + p.coords);
+        Self {
+            origin: Point3::from(sum / n),
+            spacing,
+        }
+    }
+
+    fn to_local(&self, p: &Point3<f64>) -> P3 {
+        let v = (p - self.origin) / self.spacing;
+        [v.x, v.y, v.z]
+    }
+
+    fn to_world(&self, q: &P3) -> Point3<f64> {
+        self.origin + nalgebra::Vector3::new(q[0], q[1], q[2]) * self.spacing
+    }
+
+    fn to_world_set(&self, c: &cleanup::Cleaned) -> CurveSet {
+        let curves = c
+            .curves
+            .iter()
+            .map(|k| match k {
+                cleanup::Piece::Line(l) => Curve::line(self.to_world(&l[0]), self.to_world(&l[1])),
+                cleanup::Piece::Cubic(q) => Curve::cubic(q.map(|p| self.to_world(&p))),
+            })
+            .collect();
+        let junctions = c
+            .junctions
+            .iter()
+            .map(|j| Junction {
+                position: self.to_world(&j.position),
+                ends: j
+                    .ends
+                    .iter()
+                    .map(|&(curve, at_end)| CurveEnd {
+                        curve,
+                        end: if at_end { End::End } else { End::Start },
+                    })
+                    .collect(),
+            })
+            .collect();
+        CurveSet { curves, junctions }
+    }
+}

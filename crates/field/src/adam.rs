@@ -1,0 +1,166 @@
+//! Adam on a flat parameter vector.
+
+use rayon::prelude::*;
+
+/// Adam hyper-parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AdamConfig {
+    /// Learning rate.
+    pub lr: f32,
+    /// First-moment decay.
+    pub beta1: f32,
+    /// Second-moment decay.
+    pub beta2: f32,
+    /// Denominator epsilon.
+    pub eps: f32,
+}
+
+impl Default for AdamConfig {
+    fn default() -> Self {
+        Self {
+            lr: 5e-4,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+        }
+    }
+}
+
+/// Adam state for `n` parameters.
+#[derive(Debug, Clone)]
+pub struct Adam {
+    /// Hyper-parameters; `lr` may be changed between steps (schedules).
+    pub config: AdamConfig,
+    m: Vec<f32>,
+    v: Vec<f32>,
+    t: u32,
+}
+
+impl Adam {
+    /// Fresh state for `n` parameters.
+    pub fn new(n: usize, config: AdamConfig) -> Self {
+        Self {
+            config,
+            m: vec![0.0; n],
+            v: vec![0.0; n],
+            t: 0,
+        }
+    }
+
+    /// Steps taken so far.
+    pub fn steps(&self) -> u32 {
+        self.t
+    }
+
+    /// One step over every parameter. `params` and `grad` must have the state's length.
+    pub fn step(&mut self, params: &mut [f32], grad: &[f32]) {
+        self.t += 1;
+        let AdamConfig {
+            lr,
+            beta1,
+            beta2,
+            eps,
+        } = self.config;
+        let bc1 = 1.0 - beta1.powi(self.t as i32);
+        let bc2 = 1.0 - beta2.powi(self.t as i32);
+        let step = lr * bc2.sqrt() / bc1;
+        params
+            .par_chunks_mut(4096)
+            .zip(grad.par_chunks(4096))
+            .zip(self.m.par_chunks_mut(4096).zip(self.v.par_chunks_mut(4096)))
+            .for_each(|((p, g), (m, v))| {
+                for i in 0..p.len() {
+                    m[i] = beta1 * m[i] + (1.0 - beta1) * g[i];
+                    v[i] = beta2 * v[i] + (1.0 - beta2) * g[i] * g[i];
+                    p[i] -= step * m[i] / (v[i].sqrt() + eps);
+                }
+            });
+    }
+}
+
+impl Adam {
+    /// One "lazy" step that updates only `params[i]` (and its moments) for `i` in `indices`
+    /// (each at most once): for grid fields whose batch touches few parameters. The step
+    /// count and bias correction are global, as in [`Adam::step`].
+    pub fn step_sparse(&mut self, params: &mut [f32], grad: &[f32], indices: &[u32]) {
+        self.t += 1;
+        let AdamConfig {
+            lr,
+            beta1,
+            beta2,
+            eps,
+        } = self.config;
+        let bc1 = 1.0 - beta1.powi(self.t as i32);
+        let bc2 = 1.0 - beta2.powi(self.t as i32);
+        let step = lr * bc2.sqrt() / bc1;
+        for &i in indices {
+            let i = i as usize;
+            let g = grad[i];
+            let m = beta1 * self.m[i] + (1.0 - beta1) * g;
+            let v = beta2 * self.v[i] + (1.0 - beta2) * g * g;
+            self.m[i] = m;
+            self.v[i] = v;
+            params[i] -= step * m / (v.sqrt() + eps);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn adam_minimises_a_quadratic() {
+        // f(x) = sum (x_i - i)^2
+        let mut x = vec![0.0f32; 5];
+        let mut opt = Adam::new(
+            5,
+            AdamConfig {
+                lr: 0.1,
+                ..Default::default()
+            },
+        );
+        for _ in 0..2000 {
+            let g: Vec<f32> = x
+                .iter()
+                .enumerate()
+                .map(|(i, v)| 2.0 * (v - i as f32))
+                .collect();
+            opt.step(&mut x, &g);
+        }
+        for (i, v) in x.iter().enumerate() {
+            assert!((v - i as f32).abs() < 1e-3, "{i}: {v}");
+        }
+    }
+
+    #[test]
+    fn sparse_step_matches_dense_on_its_indices() {
+        let mut a = vec![1.0f32, 2.0, 3.0];
+        let mut b = a.clone();
+        let cfg = AdamConfig {
+            lr: 0.1,
+            ..Default::default()
+        };
+        let (mut oa, mut ob) = (Adam::new(3, cfg), Adam::new(3, cfg));
+        let g = [0.5, 0.0, -1.0];
+        oa.step(&mut a, &g);
+        ob.step_sparse(&mut b, &g, &[0, 2]);
+        assert_eq!(a, b);
+        assert_eq!(ob.steps(), 1);
+    }
+
+    #[test]
+    fn first_step_moves_by_lr() {
+        // Adam's first step is lr * sign(g) (bias-corrected).
+        let mut x = vec![1.0f32, 1.0];
+        let mut opt = Adam::new(
+            2,
+            AdamConfig {
+                lr: 0.01,
+                ..Default::default()
+            },
+        );
+        opt.step(&mut x, &[3.0, -0.5]);
+        assert!((x[0] - 0.99).abs() < 1e-6 && (x[1] - 1.01).abs() < 1e-6);
+    }
+}

@@ -1,0 +1,530 @@
+//! A dense voxel grid of edge-density and gray logits with trilinear interpolation: the fast
+//! CPU field.
+//!
+//! The grid has `n^3` vertices spanning the box `[min, max]`; a position's logits are the
+//! trilinear blend of its cell's 8 corners and the outputs are their sigmoids. Positions
+//! outside the box read edge = gray = 0 and get no gradient. Training goes coarse-to-fine
+//! with [`VoxelField::upsampled`]; [`VoxelField::touched_indices`] lists the parameters a
+//! batch touched so the optimiser can update only those ([`crate::Adam::step_sparse`]).
+
+use serde::{Deserialize, Serialize};
+
+use crate::{Field, FieldCheckpoint, FieldError};
+
+/// The configuration of a [`VoxelField`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct VoxelConfig {
+    /// Vertices per axis (at least 2).
+    pub resolution: usize,
+    /// Lower corner of the grid box (world frame).
+    pub min: [f32; 3],
+    /// Upper corner of the grid box (world frame).
+    pub max: [f32; 3],
+    /// Initial edge logit of every vertex (sigmoid(-4) = 0.018: nearly empty space).
+    pub init_edge_logit: f32,
+    /// Initial gray logit of every vertex.
+    pub init_gray_logit: f32,
+}
+
+impl Default for VoxelConfig {
+    fn default() -> Self {
+        Self {
+            resolution: 64,
+            min: [-0.1; 3],
+            max: [1.1; 3],
+            init_edge_logit: -4.0,
+            init_gray_logit: -4.0,
+        }
+    }
+}
+
+impl VoxelConfig {
+    fn validate(&self) -> Result<(), FieldError> {
+        let bad = |detail: String| Err(FieldError::InvalidConfig { detail });
+        if self.resolution < 2 || self.resolution > 1024 {
+            return bad(format!(
+                "voxel resolution {} is outside 2..=1024",
+                self.resolution
+            ));
+        }
+        for a in 0..3 {
+            if !(self.min[a].is_finite() && self.max[a].is_finite() && self.min[a] < self.max[a]) {
+                return bad(format!(
+                    "voxel box axis {a}: min {} must be below max {} (both finite)",
+                    self.min[a], self.max[a]
+                ));
+            }
+        }
+        if !(self.init_edge_logit.is_finite() && self.init_gray_logit.is_finite()) {
+            return bad("voxel initial logits must be finite".into());
+        }
+        Ok(())
+    }
+}
+
+/// One sample's interpolation record: the base vertex (`u32::MAX` outside the grid), the
+/// fractional offsets in the cell, and the outputs (for the sigmoid derivatives).
+#[derive(Debug, Clone, Copy, Default)]
+struct Sample {
+    base: u32,
+    frac: [f32; 3],
+    edge: f32,
+    gray: f32,
+}
+
+/// Per-batch record of a [`VoxelField`] forward pass.
+#[derive(Debug, Default)]
+pub struct VoxelTape {
+    samples: Vec<Sample>,
+}
+
+/// A dense voxel grid of edge and gray logits (parameters: `n^3` edge logits, then `n^3`
+/// gray logits, x fastest).
+#[derive(Debug, Clone)]
+pub struct VoxelField {
+    config: VoxelConfig,
+    params: Vec<f32>,
+    /// World-to-grid scale per axis, `(n - 1) / (max - min)`.
+    scale: [f32; 3],
+}
+
+fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+impl VoxelField {
+    /// A grid with every vertex at the configured initial logits.
+    pub fn new(config: VoxelConfig) -> Result<Self, FieldError> {
+        config.validate()?;
+        let n3 = config.resolution.pow(3);
+        let mut params = vec![config.init_edge_logit; 2 * n3];
+        params[n3..].fill(config.init_gray_logit);
+        Ok(Self::from_parts(config, params))
+    }
+
+    fn from_parts(config: VoxelConfig, params: Vec<f32>) -> Self {
+        let n = config.resolution as f32;
+        let scale = std::array::from_fn(|a| (n - 1.0) / (config.max[a] - config.min[a]));
+        Self {
+            config,
+            params,
+            scale,
+        }
+    }
+
+    /// Rebuilds a field from a checkpoint of kind `"voxel"`; `path` is only for messages.
+    pub fn from_checkpoint(
+        ckpt: &FieldCheckpoint,
+        path: &std::path::Path,
+    ) -> Result<Self, FieldError> {
+        let bad = |detail: String| FieldError::BadCheckpoint {
+            path: path.to_path_buf(),
+            detail,
+        };
+        if ckpt.kind != "voxel" {
+            return Err(bad(format!("kind {:?} is not \"voxel\"", ckpt.kind)));
+        }
+        let config: VoxelConfig = serde_json::from_value(ckpt.config.clone())
+            .map_err(|e| bad(format!("voxel config: {e}")))?;
+        config.validate().map_err(|e| bad(e.to_string()))?;
+        let want = 2 * config.resolution.pow(3);
+        if ckpt.params.len() != want {
+            return Err(bad(format!(
+                "a {}^3 voxel grid has {want} parameters, the checkpoint holds {}",
+                config.resolution,
+                ckpt.params.len()
+            )));
+        }
+        Ok(Self::from_parts(config, ckpt.params.clone()))
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &VoxelConfig {
+        &self.config
+    }
+
+    /// Vertices per axis.
+    pub fn resolution(&self) -> usize {
+        self.config.resolution
+    }
+
+    /// World position of vertex `(i, j, k)`.
+    pub fn vertex_position(&self, i: usize, j: usize, k: usize) -> [f32; 3] {
+        let ijk = [i, j, k];
+        std::array::from_fn(|a| self.config.min[a] + ijk[a] as f32 / self.scale[a])
+    }
+
+    /// The edge logits (`n^3`, x fastest), e.g. for an initialisation from back-projection.
+    pub fn edge_logits_mut(&mut self) -> &mut [f32] {
+        let n3 = self.config.resolution.pow(3);
+        &mut self.params[..n3]
+    }
+
+    /// The same field resampled on an `resolution^3` grid (trilinear in the logits), for
+    /// coarse-to-fine training.
+    pub fn upsampled(&self, resolution: usize) -> Result<Self, FieldError> {
+        let config = VoxelConfig {
+            resolution,
+            ..self.config
+        };
+        config.validate()?;
+        let mut out = Self::new(config)?;
+        let n3 = resolution.pow(3);
+        let (edge, gray) = out.params.split_at_mut(n3);
+        let r = resolution;
+        use rayon::prelude::*;
+        edge.par_chunks_mut(r * r)
+            .zip(gray.par_chunks_mut(r * r))
+            .enumerate()
+            .for_each(|(k, (e_slab, g_slab))| {
+                for j in 0..r {
+                    for i in 0..r {
+                        let p = out_vertex(&config, i, j, k);
+                        let (le, lg) = self.logits_at(p);
+                        e_slab[j * r + i] = le;
+                        g_slab[j * r + i] = lg;
+                    }
+                }
+            });
+        Ok(out)
+    }
+
+    /// Interpolated (edge, gray) logits at a position, clamped into the box.
+    fn logits_at(&self, p: [f32; 3]) -> (f32, f32) {
+        let n = self.config.resolution;
+        let mut s = self.locate_clamped(p);
+        if s.base == u32::MAX {
+            s.base = 0;
+        }
+        let n3 = n * n * n;
+        let corners = corner_offsets(n);
+        let w = corner_weights(s.frac);
+        let (mut le, mut lg) = (0.0, 0.0);
+        for c in 0..8 {
+            let idx = s.base as usize + corners[c];
+            le += w[c] * self.params[idx];
+            lg += w[c] * self.params[n3 + idx];
+        }
+        (le, lg)
+    }
+
+    fn locate_clamped(&self, p: [f32; 3]) -> Sample {
+        let n = self.config.resolution;
+        let mut q = [0.0f32; 3];
+        for a in 0..3 {
+            q[a] = ((p[a] - self.config.min[a]) * self.scale[a]).clamp(0.0, (n - 1) as f32);
+        }
+        self.cell_of(q)
+    }
+
+    /// Base vertex and fractions of a grid-space point already known to be inside.
+    fn cell_of(&self, q: [f32; 3]) -> Sample {
+        let n = self.config.resolution;
+        let mut base = [0usize; 3];
+        let mut frac = [0.0f32; 3];
+        for a in 0..3 {
+            // The upper face belongs to the last cell, so the +1 corner stays inside.
+            let i = (q[a].floor() as usize).min(n - 2);
+            base[a] = i;
+            frac[a] = q[a] - i as f32;
+        }
+        Sample {
+            base: (base[0] + n * (base[1] + n * base[2])) as u32,
+            frac,
+            edge: 0.0,
+            gray: 0.0,
+        }
+    }
+
+    /// Locates a world position: `base == u32::MAX` when it lies outside the box.
+    #[inline]
+    fn locate(&self, p: &[f32; 3]) -> Sample {
+        let n1 = (self.config.resolution - 1) as f32;
+        let mut q = [0.0f32; 3];
+        for a in 0..3 {
+            q[a] = (p[a] - self.config.min[a]) * self.scale[a];
+            // Written to also reject NaN.
+            if !(q[a] >= 0.0 && q[a] <= n1) {
+                return Sample {
+                    base: u32::MAX,
+                    ..Sample::default()
+                };
+            }
+        }
+        self.cell_of(q)
+    }
+
+    #[inline]
+    fn eval(&self, s: &mut Sample, want_gray: bool) {
+        if s.base == u32::MAX {
+            return;
+        }
+        let n = self.config.resolution;
+        let n3 = n * n * n;
+        let corners = corner_offsets(n);
+        let w = corner_weights(s.frac);
+        let base = s.base as usize;
+        let mut le = 0.0;
+        let mut lg = 0.0;
+        for c in 0..8 {
+            let idx = base + corners[c];
+            le += w[c] * self.params[idx];
+            if want_gray {
+                lg += w[c] * self.params[n3 + idx];
+            }
+        }
+        s.edge = sigmoid(le);
+        s.gray = if want_gray { sigmoid(lg) } else { 0.0 };
+    }
+
+    /// Appends the parameter indices (edge and gray) that the batch recorded in `tape`
+    /// touches, duplicates included: the only entries `backward` can make non-zero.
+    pub fn touched_indices(&self, tape: &VoxelTape, out: &mut Vec<u32>) {
+        let n = self.config.resolution;
+        let n3 = (n * n * n) as u32;
+        let corners = corner_offsets(n);
+        for s in &tape.samples {
+            if s.base == u32::MAX {
+                continue;
+            }
+            for c in corners {
+                let idx = s.base + c as u32;
+                out.push(idx);
+                out.push(n3 + idx);
+            }
+        }
+    }
+}
+
+fn out_vertex(config: &VoxelConfig, i: usize, j: usize, k: usize) -> [f32; 3] {
+    let n1 = (config.resolution - 1) as f32;
+    let ijk = [i, j, k];
+    std::array::from_fn(|a| config.min[a] + (config.max[a] - config.min[a]) * ijk[a] as f32 / n1)
+}
+
+/// Offsets of a cell's 8 corners from its base vertex, bit `a` of the corner index = +1 on
+/// axis `a`.
+#[inline]
+fn corner_offsets(n: usize) -> [usize; 8] {
+    std::array::from_fn(|c| (c & 1) + n * ((c >> 1) & 1) + n * n * ((c >> 2) & 1))
+}
+
+#[inline]
+fn corner_weights(f: [f32; 3]) -> [f32; 8] {
+    std::array::from_fn(|c| {
+        let wx = if c & 1 == 1 { f[0] } else { 1.0 - f[0] };
+        let wy = if c & 2 == 2 { f[1] } else { 1.0 - f[1] };
+        let wz = if c & 4 == 4 { f[2] } else { 1.0 - f[2] };
+        wx * wy * wz
+    })
+}
+
+impl Field for VoxelField {
+    type Tape = VoxelTape;
+
+    fn kind(&self) -> &'static str {
+        "voxel"
+    }
+
+    fn params(&self) -> &[f32] {
+        &self.params
+    }
+
+    fn params_mut(&mut self) -> &mut [f32] {
+        &mut self.params
+    }
+
+    fn forward(
+        &self,
+        positions: &[[f32; 3]],
+        _directions: &[[f32; 3]],
+        edge: &mut [f32],
+        gray: &mut [f32],
+        tape: &mut VoxelTape,
+    ) {
+        tape.samples.clear();
+        tape.samples.reserve(positions.len());
+        for ((p, e), g) in positions.iter().zip(edge.iter_mut()).zip(gray.iter_mut()) {
+            let mut s = self.locate(p);
+            self.eval(&mut s, true);
+            *e = s.edge;
+            *g = s.gray;
+            tape.samples.push(s);
+        }
+    }
+
+    fn backward(&self, tape: &VoxelTape, d_edge: &[f32], d_gray: &[f32], grad: &mut [f32]) {
+        let n = self.config.resolution;
+        let n3 = n * n * n;
+        let corners = corner_offsets(n);
+        for ((s, de), dg) in tape.samples.iter().zip(d_edge).zip(d_gray) {
+            if s.base == u32::MAX {
+                continue;
+            }
+            let dle = de * s.edge * (1.0 - s.edge);
+            let dlg = dg * s.gray * (1.0 - s.gray);
+            let w = corner_weights(s.frac);
+            let base = s.base as usize;
+            for c in 0..8 {
+                let idx = base + corners[c];
+                grad[idx] += w[c] * dle;
+                grad[n3 + idx] += w[c] * dlg;
+            }
+        }
+    }
+
+    fn edge_density(&self, positions: &[[f32; 3]], edge: &mut [f32]) {
+        for (p, e) in positions.iter().zip(edge.iter_mut()) {
+            let mut s = self.locate(p);
+            self.eval(&mut s, false);
+            *e = s.edge;
+        }
+    }
+
+    fn config_json(&self) -> serde_json::Value {
+        serde_json::to_value(self.config).unwrap_or(serde_json::Value::Null)
+    }
+
+    fn touched(&self, tape: &VoxelTape, out: &mut Vec<u32>) {
+        self.touched_indices(tape, out);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    fn random_field(n: usize, seed: u64) -> VoxelField {
+        let mut f = VoxelField::new(VoxelConfig {
+            resolution: n,
+            min: [0.0; 3],
+            max: [1.0; 3],
+            ..Default::default()
+        })
+        .unwrap();
+        let mut rng = rand_pcg::Pcg32::seed_from_u64(seed);
+        for p in f.params_mut() {
+            *p = rng.random_range(-2.0..2.0);
+        }
+        f
+    }
+
+    #[test]
+    fn interpolates_vertices_and_rejects_outside() {
+        let f = random_field(4, 1);
+        let p = f.vertex_position(1, 2, 3);
+        let (mut e, mut g) = ([0.0], [0.0]);
+        f.forward(&[p], &[[0.0; 3]], &mut e, &mut g, &mut VoxelTape::default());
+        let idx = 1 + 4 * (2 + 4 * 3);
+        assert!((e[0] - sigmoid(f.params[idx])).abs() < 1e-5);
+        assert!((g[0] - sigmoid(f.params[64 + idx])).abs() < 1e-5);
+        let mut out = [9.0, 9.0];
+        f.edge_density(&[[1.5, 0.5, 0.5], [f32::NAN, 0.5, 0.5]], &mut out);
+        assert_eq!(out, [0.0, 0.0]);
+    }
+
+    #[test]
+    #[allow(clippy::needless_range_loop)] // i indexes params, grad and the touched check
+    fn gradient_matches_finite_differences() {
+        // Loss = sum_i (a_i * edge_i + b_i * gray_i) over random samples.
+        let mut f = random_field(5, 2);
+        let mut rng = rand_pcg::Pcg32::seed_from_u64(3);
+        let pos: Vec<[f32; 3]> = (0..40)
+            .map(|_| std::array::from_fn(|_| rng.random_range(-0.05..1.05)))
+            .collect();
+        let dirs = vec![[0.0; 3]; pos.len()];
+        let a: Vec<f32> = (0..pos.len())
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let b: Vec<f32> = (0..pos.len())
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let loss = |f: &VoxelField| {
+            let (mut e, mut g) = (vec![0.0; pos.len()], vec![0.0; pos.len()]);
+            f.forward(&pos, &dirs, &mut e, &mut g, &mut VoxelTape::default());
+            (0..pos.len())
+                .map(|i| f64::from(a[i] * e[i] + b[i] * g[i]))
+                .sum::<f64>()
+        };
+        let mut tape = VoxelTape::default();
+        let (mut e, mut g) = (vec![0.0; pos.len()], vec![0.0; pos.len()]);
+        f.forward(&pos, &dirs, &mut e, &mut g, &mut tape);
+        let mut grad = vec![0.0; f.num_params()];
+        f.backward(&tape, &a, &b, &mut grad);
+        let mut touched = Vec::new();
+        f.touched_indices(&tape, &mut touched);
+        let h = 1e-2;
+        let mut checked = 0;
+        for i in 0..f.num_params() {
+            let orig = f.params[i];
+            f.params[i] = orig + h;
+            let lp = loss(&f);
+            f.params[i] = orig - h;
+            let lm = loss(&f);
+            f.params[i] = orig;
+            let fd = (lp - lm) / (2.0 * f64::from(h));
+            let an = f64::from(grad[i]);
+            assert!(
+                (fd - an).abs() <= 2e-3 + 2e-3 * an.abs(),
+                "param {i}: fd {fd} vs analytic {an}"
+            );
+            if an != 0.0 {
+                assert!(
+                    touched.contains(&(i as u32)),
+                    "param {i} not listed as touched"
+                );
+                checked += 1;
+            }
+        }
+        assert!(checked > 20);
+    }
+
+    #[test]
+    fn passes_the_gradcheck_conformance_suite() {
+        use crate::gradcheck::{GradCheckConfig, check_field};
+        let mut f = random_field(6, 9);
+        let cfg = GradCheckConfig {
+            bounds: ([-0.05; 3], [1.05; 3]),
+            ..GradCheckConfig::default()
+        };
+        let report = check_field(&mut f, &cfg).unwrap();
+        assert!(report.checked > 0);
+    }
+
+    #[test]
+    fn upsampling_preserves_the_field() {
+        let f = random_field(5, 4);
+        let g = f.upsampled(9).unwrap();
+        let mut rng = rand_pcg::Pcg32::seed_from_u64(5);
+        for _ in 0..50 {
+            let p: [f32; 3] = std::array::from_fn(|_| rng.random_range(0.0..1.0));
+            let (mut a, mut b) = ([0.0], [0.0]);
+            f.edge_density(&[p], &mut a);
+            g.edge_density(&[p], &mut b);
+            // 9 = 2 * 5 - 1: the new vertices halve the old cells, so trilinear is exact.
+            assert!((a[0] - b[0]).abs() < 1e-5, "{p:?}: {} vs {}", a[0], b[0]);
+        }
+    }
+
+    #[test]
+    fn checkpoint_round_trip_and_bad_config() {
+        let f = random_field(3, 6);
+        let ck = FieldCheckpoint::of(&f, serde_json::Value::Null);
+        let g = VoxelField::from_checkpoint(&ck, std::path::Path::new("x.nef")).unwrap();
+        assert_eq!(g.params, f.params);
+        let mut short = ck.clone();
+        short.params.pop();
+        let e = VoxelField::from_checkpoint(&short, std::path::Path::new("x.nef"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("x.nef") && e.contains("54"), "{e}");
+        assert!(
+            VoxelField::new(VoxelConfig {
+                resolution: 1,
+                ..Default::default()
+            })
+            .is_err()
+        );
+    }
+}

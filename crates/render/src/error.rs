@@ -1,0 +1,47 @@
+//! The error type of `nef-render`.
+
+use std::path::PathBuf;
+
+/// Errors of rendering and training.
+#[derive(Debug, thiserror::Error)]
+pub enum RenderError {
+    /// Loading or checking the scene failed.
+    #[error(transparent)]
+    Data(#[from] nef_data::DataError),
+    /// Building, checkpointing or querying the field failed.
+    #[error(transparent)]
+    Field(#[from] nef_field::FieldError),
+    /// Writing an output file failed.
+    #[error(transparent)]
+    Cloud(#[from] nef_cloud::CloudError),
+    /// A training or rendering setting is out of range.
+    #[error("invalid setting: {detail}")]
+    InvalidConfig {
+        /// What is wrong.
+        detail: String,
+    },
+    /// The scene cannot be trained on (no views, no edge pixels, ...).
+    #[error("{}: {detail}", .path.display())]
+    BadScene {
+        /// The scene folder.
+        path: PathBuf,
+        /// What is wrong.
+        detail: String,
+    },
+    /// Training diverged (a non-finite loss).
+    #[error("training diverged at step {step}: loss is {loss}")]
+    Diverged {
+        /// The step.
+        step: u64,
+        /// The loss value.
+        loss: f32,
+    },
+    /// Writing a report failed.
+    #[error("{}: {detail}", .path.display())]
+    Write {
+        /// The output file.
+        path: PathBuf,
+        /// What went wrong.
+        detail: String,
+    },
+}
