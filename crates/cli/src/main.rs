@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand};
 
 mod eval;
 mod extract;
+mod fit;
 mod reconstruct;
 mod synth;
 mod train;
@@ -32,6 +33,8 @@ enum Command {
     Eval(eval::EvalArgs),
     /// Extract 3D edge points (PLY) from a trained field checkpoint.
     Extract(extract::ExtractArgs),
+    /// Fit parametric curves (lines, cubic Beziers) to 3D edge points (PLY).
+    FitCurves(fit::FitArgs),
     /// Run the whole pipeline on a scene: train, extract points, fit curves, score, write outputs.
     Reconstruct(reconstruct::ReconstructArgs),
     /// Generate a synthetic object, reconstruct it and print its scores.
@@ -65,6 +68,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Eval(args) => eval::run(&args),
         Command::Extract(args) => extract::run(&args, cli.quiet),
+        Command::FitCurves(args) => fit::run(&args, cli.quiet),
         Command::Train(args) => train::run(&args, cli.quiet),
         Command::Reconstruct(args) => reconstruct::run(&args, cli.quiet),
         Command::Demo(args) => reconstruct::run_demo(&args, cli.quiet),

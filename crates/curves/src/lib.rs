@@ -18,7 +18,64 @@
 //!
 //! Writers are atomic (through [`nef_cloud::write_atomic`]); readers check
 //! point counts, finiteness and junction indices, and their errors name the
-//! file and the curve.
+//! file and the curve. [`CurveSet::write_obj`] exports polylines for any 3D
+//! viewer.
+//!
+//! ## Fitting curves to 3D edge points
+//!
+//! [`fit`] turns edge points (world frame) into a [`CurveSet`] with
+//! [`Junction`]s, following the original NEF fitter (stage 1: fit and drop
+//! lines; stage 2: all lines become cubics, refined jointly on a chamfer loss
+//! with Adam) with a data-driven start, averaged targets and a clean-up that
+//! removes near-duplicates, splits corners, snaps ends into shared junctions,
+//! merges smooth chains and turns straight cubics into lines.
+//! [`FitConfig::default`] is the best setting measured;
+//! [`FitConfig::original`] reproduces the original method. Every length is a
+//! multiple of the point spacing (estimated from the data), so any scale
+//! works; the same seed gives the same curves. The [`CurveFitter`] trait lets
+//! other fitters slot in. See `docs/curve-fitting.md` for the method and its
+//! measurements.
+//!
+//! ```
+//! use nalgebra::Point3;
+//! use nef_curves::{CurveKind, FitConfig, fit};
+//!
+//! # fn main() -> Result<(), nef_curves::CurveError> {
+//! // Edge points as a field extraction gives them: the centres of the cells of a
+//! // grid (cell 0.005) within 0.006 of the sides of a square.
+//! let corners = [[0.2, 0.2], [0.8, 0.2], [0.8, 0.8], [0.2, 0.8]];
+//! let near_side = |x: f64, y: f64| {
+//!     (0..4).any(|k| {
+//!         let (a, b) = (corners[k], corners[(k + 1) % 4]);
+//!         let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+//!         let t = (((x - a[0]) * dx + (y - a[1]) * dy) / (dx * dx + dy * dy)).clamp(0.0, 1.0);
+//!         (x - a[0] - t * dx).hypot(y - a[1] - t * dy) <= 0.006
+//!     })
+//! };
+//! let mut points = Vec::new();
+//! for i in 0..160 {
+//!     for j in 0..160 {
+//!         for k in -1..=1 {
+//!             let (x, y, z) = (0.1025 + 0.005 * i as f64, 0.1025 + 0.005 * j as f64, 0.5 + 0.005 * k as f64);
+//!             if near_side(x, y) {
+//!                 points.push(Point3::new(x, y, z));
+//!             }
+//!         }
+//!     }
+//! }
+//! let out = fit(&points, &FitConfig::default())?;
+//! assert_eq!(out.curves.len(), 4);
+//! assert!(out.curves.curves.iter().all(|c| c.kind() == CurveKind::Line));
+//! // The corners are shared junctions: a closed chain of four lines.
+//! assert_eq!(out.curves.junctions.len(), 4);
+//! assert_eq!(out.stats.closed_chains, 1);
+//! for j in &out.curves.junctions {
+//!     let near = corners.iter().any(|c| (j.position - Point3::new(c[0], c[1], 0.5)).norm() < 0.006);
+//!     assert!(near, "{:?}", j.position);
+//! }
+//! # Ok(())
+//! # }
+//! ```
 //!
 //! ## Example
 //!

@@ -4,12 +4,12 @@
 use rayon::prelude::*;
 
 use super::geom::{
-    Moments, add, approx_length, cubic_tangent, fit_cubic, norm, sample, scale, seg_dist2,
-    split_cubic, unit,
+    Moments, add, approx_length, cubic_tangent, fit_cubic, fit_cubic_from, norm, sample, scale,
+    seg_dist2, split_cubic, unit,
 };
 use super::index::{KdIndex, P3, dist2, dot, sub};
-use super::optim::Targets;
-use super::{CleanupConfig, Stage2Config};
+use super::optim::{Adam, Bundle, ChamferSpec, Layout, Targets, Work, chamfer_gradient};
+use super::{CleanupConfig, SampleCount, Stage2Config};
 
 /// A fitted curve in the normalised frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -248,7 +248,7 @@ pub(crate) fn run(
     }
     curves = kept;
     // 4. Junctions, 5. smooth merges.
-    let mut graph = Graph::build(curves, cfg.junction_radius);
+    let mut graph = Graph::build(curves, cfg.junction_radius, cfg.join_reach);
     if let Some(tol) = cfg.merge_tolerance {
         graph.merge_smooth(targets, cfg.support_radius, tol, cfg.smooth_angle);
     }
@@ -380,6 +380,12 @@ fn split_corners(c: &[P3; 4], angle: f64, window: f64, min_len: f64, depth: u32)
     }
 }
 
+/// What a free end joins: an existing junction or another free end.
+enum JoinTarget {
+    Junction(usize),
+    End(usize, bool),
+}
+
 /// Curves and the junctions between their ends, during clean-up.
 struct Graph {
     curves: Vec<Option<[P3; 4]>>,
@@ -410,9 +416,9 @@ fn outward(c: &[P3; 4], e: bool) -> Option<P3> {
 
 impl Graph {
     /// Clusters curve ends closer than `radius` (single linkage) into
-    /// junctions placed where the ends' tangent lines meet, and snaps the ends
-    /// there.
-    fn build(curves: Vec<[P3; 4]>, radius: f64) -> Self {
+    /// junctions placed where the ends' tangent lines meet, joins free ends
+    /// to what lies ahead of them within `reach`, and snaps the ends there.
+    fn build(curves: Vec<[P3; 4]>, radius: f64, reach: f64) -> Self {
         let n = curves.len();
         let ends: Vec<(usize, bool)> = (0..n).flat_map(|i| [(i, false), (i, true)]).collect();
         let mut uf = UnionFind::new(ends.len());
@@ -460,7 +466,76 @@ impl Graph {
                 ends: list,
             }));
         }
+        g.join_free_ends(radius, reach);
         g
+    }
+
+    /// A free end that stops short of another end or a junction lying ahead
+    /// of it (within `reach`) joins it: curves fitted to the same points
+    /// leave gaps of a few spacings at corners, where the points are shared.
+    fn join_free_ends(&mut self, radius: f64, reach: f64) {
+        for c in 0..self.curves.len() {
+            for e in [false, true] {
+                if self.at[c][usize::from(e)].is_some() {
+                    continue;
+                }
+                let Some(cv) = self.curves[c] else { continue };
+                let p = end_point(&cv, e);
+                // The nearest target ahead: a junction or another end.
+                let mut best: Option<(f64, JoinTarget)> = None;
+                for (ji, j) in self.junctions.iter().enumerate() {
+                    let Some(j) = j else { continue };
+                    let d = dist2(&p, &j.position);
+                    if d <= reach * reach
+                        && !j.ends.iter().any(|x| x.0 == c)
+                        && self.reaches(c, e, &j.position)
+                        && best.as_ref().is_none_or(|b| d < b.0)
+                    {
+                        best = Some((d, JoinTarget::Junction(ji)));
+                    }
+                }
+                for c2 in 0..self.curves.len() {
+                    if c2 == c {
+                        continue;
+                    }
+                    let Some(cv2) = self.curves[c2] else { continue };
+                    for e2 in [false, true] {
+                        if self.at[c2][usize::from(e2)].is_some() {
+                            continue;
+                        }
+                        let q = end_point(&cv2, e2);
+                        let d = dist2(&p, &q);
+                        if d <= reach * reach
+                            && self.reaches(c, e, &q)
+                            && best.as_ref().is_none_or(|b| d < b.0)
+                        {
+                            best = Some((d, JoinTarget::End(c2, e2)));
+                        }
+                    }
+                }
+                let Some((_, target)) = best else { continue };
+                let (ji, mut list) = match target {
+                    JoinTarget::Junction(ji) => match &self.junctions[ji] {
+                        Some(j) => (ji, j.ends.clone()),
+                        None => continue,
+                    },
+                    JoinTarget::End(c2, e2) => {
+                        self.junctions.push(None);
+                        (self.junctions.len() - 1, vec![(c2, e2)])
+                    }
+                };
+                list.push((c, e));
+                let pos = self.meeting_point(&list, reach.max(radius));
+                for &(cc, ee) in &list {
+                    self.at[cc][usize::from(ee)] = Some(ji);
+                    self.snap(cc, ee, pos);
+                }
+                self.junctions[ji] = Some(JunctionOut {
+                    position: pos,
+                    ends: list,
+                });
+            }
+        }
     }
 
     /// Whether end `e` of curve `c` reaches `pos` without turning back: it is
@@ -578,24 +653,59 @@ impl Graph {
         if ja.is_some() && ja == jb {
             return false; // a two-curve loop stays two curves
         }
-        let mut pts = dense(&ca);
+        // If both were pieces of one cubic M, split at tau, then
+        // a'(1) = tau M'(tau) and b'(0) = (1 - tau) M'(tau): that gives the
+        // parameters of their samples on M.
+        let (sa, sb) = (
+            norm(&cubic_tangent(&ca, 1.0)),
+            norm(&cubic_tangent(&cb, 0.0)),
+        );
+        let tau = if sa + sb > 0.0 { sa / (sa + sb) } else { 0.5 };
+        let (da, db) = (dense(&ca), dense(&cb));
+        let (na, nb) = (da.len(), db.len());
+        let mut pts = da;
         pts.pop();
-        pts.extend(dense(&cb));
-        let Some(m) = fit_cubic(&pts, ca[0], cb[3], 6) else {
+        pts.extend(db);
+        let ts: Vec<f64> = (0..na - 1)
+            .map(|k| tau * k as f64 / (na - 1) as f64)
+            .chain((0..nb).map(|k| tau + (1.0 - tau) * k as f64 / (nb - 1) as f64))
+            .collect();
+        // That guess, or chord-length parameters: whichever fits the pieces
+        // better (the guess fails when the pieces bend at the junction).
+        let deviation = |m: &[P3; 4]| {
+            let t = KdIndex::new(&dense(m));
+            pts.iter()
+                .map(|p| t.nearest(p).map_or(0.0, |x| x.1.sqrt()))
+                .sum::<f64>()
+        };
+        let Some(m) = [
+            fit_cubic_from(&pts, ts, ca[0], cb[3], 60),
+            fit_cubic(&pts, ca[0], cb[3], 60),
+        ]
+        .into_iter()
+        .flatten()
+        .min_by(|x, y| deviation(x).total_cmp(&deviation(y))) else {
             return false;
         };
-        // Never far from the pieces (a cheap guard), and judged on the data.
+        // Fitted to the pieces, then to the points they explain (ends
+        // fixed), and judged on those points.
+        let data: Vec<u32> = owned[a].iter().chain(&owned[b]).copied().collect();
+        let m = polish_inner(m, targets, &data);
         let ms = dense(&m);
         let (mt, pt) = (KdIndex::new(&ms), KdIndex::new(&pts));
-        let far = 4.0 * tol.max(0.5);
+        // A guard for curves with little data: never far from the pieces.
+        let far = MERGE_GUARD;
         let within = |from: &[P3], tree: &KdIndex| {
             from.iter()
                 .all(|p| tree.nearest(p).is_some_and(|(_, d)| d <= far * far))
         };
-        if !(within(&pts, &mt) && within(&ms, &pt)) {
+        // Nor longer than the two (a smooth pair gives the same length; a
+        // loop or a detour does not).
+        let longer =
+            approx_length(&m, 64) > 1.05 * (approx_length(&ca, 64) + approx_length(&cb, 64));
+        if longer || !(within(&pts, &mt) && within(&ms, &pt)) {
             return false;
         }
-        let data: Vec<u32> = owned[a].iter().chain(&owned[b]).copied().collect();
         if !data.is_empty()
             && mean_distance(targets, &data, &mt) > mean_distance(targets, &data, &pt) + tol
         {
@@ -691,6 +801,13 @@ impl Graph {
             steps: cfg.refine_steps,
             lr: cfg.refine_lr,
             final_lr: cfg.refine_lr / 100.0,
+            // Merged curves can be long: sample them by length.
+            samples: SampleCount::PerLength {
+                per_spacing: 1.0,
+                min: 16,
+                max: 2000,
+            },
+            noise_sigma: cfg.refine_noise,
             ..*stage2
         };
         let out = super::stage2::refine(&curves, targets, &rcfg, &ties, seed, 4, progress);
@@ -762,6 +879,42 @@ impl Graph {
     }
 }
 
+/// Largest distance (spacings) a merged curve may stray from the two it
+/// replaces, whatever the points say.
+const MERGE_GUARD: f64 = 4.0;
+
+/// Adam on the inner control points of `c` (its ends stay) against the
+/// points `idx` of `targets`: the chamfer loss of stage 2 without noise.
+fn polish_inner(c: [P3; 4], targets: &[P3], idx: &[u32]) -> [P3; 4] {
+    if idx.len() < 4 {
+        return c;
+    }
+    let data = Targets::new(idx.iter().map(|&i| targets[i as usize]).collect());
+    let mut bundle = Bundle::new();
+    bundle.push(&c);
+    let n = (approx_length(&c, 32).ceil() as usize + 1).clamp(16, 1024);
+    let layout = Layout::new(&[n], 1);
+    let spec = ChamferSpec {
+        gamma: 1.0,
+        sigma: 0.0,
+        truncate: None,
+    };
+    let steps = 200;
+    let mut adam = Adam::new(4);
+    let mut grad = vec![[0.0; 3]; 4];
+    let mut work = Work::default();
+    for step in 0..steps {
+        chamfer_gradient(&bundle, &layout, &data, &spec, 0, &mut work, &mut grad);
+        grad[0] = [0.0; 3];
+        grad[3] = [0.0; 3];
+        // From one spacing down to a hundredth.
+        let lr = (0.01f64).powf(step as f64 / (steps - 1) as f64);
+        adam.step(&mut bundle.ctrl, &grad, lr);
+    }
+    let q = bundle.curve(0);
+    [q[0], q[1], q[2], q[3]]
+}
+
 /// Mean distance from the points `idx` of `targets` to the samples in `tree`
 /// (0 for no points).
 fn mean_distance(targets: &[P3], idx: &[u32], tree: &KdIndex) -> f64 {
@@ -826,7 +979,7 @@ mod tests {
             line([0.0, 1.2, 0.0], [0.0, 20.0, 0.0]),
             line([0.0, 0.0, 20.0], [0.0, 0.0, 0.8]),
         ];
-        let g = Graph::build(curves, 4.0);
+        let g = Graph::build(curves, 4.0, 8.0);
         let pts: Vec<P3> = (1..20)
             .flat_map(|i| {
                 let f = i as f64;

@@ -135,8 +135,8 @@ pub(crate) fn approx_length(c: &[P3], n: usize) -> f64 {
 }
 
 /// Least-squares cubic through `p0` and `p3` (fixed) fitting the ordered
-/// points `pts`, with chord-length parameters refined by a few projection
-/// steps. Returns `None` when the system is singular.
+/// points `pts`, with chord-length parameters refined by `iterations`
+/// projection steps. Returns `None` when the system is singular.
 pub(crate) fn fit_cubic(pts: &[P3], p0: P3, p3: P3, iterations: usize) -> Option<[P3; 4]> {
     if pts.len() < 2 {
         return None;
@@ -155,6 +155,18 @@ pub(crate) fn fit_cubic(pts: &[P3], p0: P3, p3: P3, iterations: usize) -> Option
     for t in &mut ts {
         *t /= acc;
     }
+    fit_cubic_from(pts, ts, p0, p3, iterations)
+}
+
+/// [`fit_cubic`] from given initial parameters `ts` (one per point, in
+/// `[0, 1]`).
+pub(crate) fn fit_cubic_from(
+    pts: &[P3],
+    mut ts: Vec<f64>,
+    p0: P3,
+    p3: P3,
+    iterations: usize,
+) -> Option<[P3; 4]> {
     let mut c = solve_inner(pts, &ts, p0, p3)?;
     for _ in 0..iterations {
         // Newton step on each parameter (point-to-curve projection).
@@ -247,11 +259,24 @@ mod tests {
             assert!(dist2(&a, &b) < 1e-24);
         }
         let pts: Vec<P3> = sample(&c, 60).collect();
-        let f = fit_cubic(&pts, c[0], c[3], 10).unwrap();
+        let f = fit_cubic(&pts, c[0], c[3], 100).unwrap();
         let truth: Vec<P3> = sample(&c, 4000).collect();
         for p in sample(&f, 40) {
             let best = truth.iter().map(|q| dist2(&p, q)).fold(f64::MAX, f64::min);
             assert!(best.sqrt() < 0.01, "{}", best.sqrt());
+        }
+        // Two pieces of one cubic, with the split point's parameter known,
+        // give the cubic back exactly.
+        let (l, r) = split_cubic(&c, 0.3);
+        let mut pts: Vec<P3> = sample(&l, 40).collect();
+        pts.extend(sample(&r, 80).skip(1));
+        let ts: Vec<f64> = (0..40)
+            .map(|k| 0.3 * k as f64 / 39.0)
+            .chain((1..80).map(|k| 0.3 + 0.7 * k as f64 / 79.0))
+            .collect();
+        let f = fit_cubic_from(&pts, ts, c[0], c[3], 0).unwrap();
+        for (a, b) in f.iter().zip(&c) {
+            assert!(dist2(a, b) < 1e-18, "{a:?} {b:?}");
         }
         assert!(
             (seg_dist2(&[1.0, 1.0, 0.0], &[0.0, 0.0, 0.0], &[2.0, 0.0, 0.0]) - 1.0).abs() < 1e-15

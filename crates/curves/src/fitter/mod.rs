@@ -1,32 +1,47 @@
 //! The curve fitter: 3D edge points in, parametric curves out.
 //!
 //! The method follows the original NEF fitter (paper section 3.2) in two
-//! stages, with optional extras around it:
+//! stages, with extras around it (each measured, see
+//! `docs/curve-fitting.md`):
 //!
-//! 1. **thinning** (optional): move every point onto the local centreline
-//!    of the tube the edge points form;
+//! 1. **thinning** (optional, off by default): move every point onto the
+//!    local centreline of the tube the edge points form;
 //! 2. **stage 1, fit and drop**: find one line at a time, delete the points
 //!    it explains, keep it if it explained enough of them; either the
 //!    original initialisation (a point at the centroid of the remaining
 //!    points, then 400 Adam steps on a chamfer loss) or a data-driven one
-//!    (the best PCA line grown from a few random seeds);
+//!    (the best PCA line grown from a few random seeds, no Adam steps);
 //! 3. **stage 2, joint refinement**: every line becomes a cubic Bezier and
-//!    all of them are optimised together against all points (chamfer loss
-//!    plus an attraction between nearby curve ends);
-//! 4. **clean-up** (optional): drop curves with too little support and
-//!    near-duplicates, split curves at sharp corners, snap ends that meet
-//!    into shared [`Junction`](crate::Junction)s, merge smooth chains into
-//!    fewer cubics and turn straight cubics into lines.
+//!    all of them are optimised together with Adam against all points
+//!    (chamfer loss on noisy samples plus an attraction between nearby curve
+//!    ends); by default against the points averaged on a grid of 1.5
+//!    spacings (weighted), which is faster and as good;
+//! 4. **clean-up** (on by default): split curves at sharp corners and cut
+//!    off hooks, drop curves with too little support and near-duplicates,
+//!    cut back ends that share a tube with a better supported curve, snap
+//!    ends that meet (or that stop short of what lies ahead) into shared
+//!    [`Junction`](crate::Junction)s, merge smooth chains into fewer cubics
+//!    and turn cubics into lines where the points do not tell them apart,
+//!    with a last joint refinement in which every junction stays one point.
 //!
 //! All lengths of the configuration are multiples of the **point spacing**
 //! (by default the median nearest-neighbour distance of the input), so the
 //! fitter behaves the same at any scale and on points that are not on a
-//! grid. The original's constants were given in voxels of its 256 grid,
-//! whose points are one voxel apart: they carry over unchanged.
+//! grid: internally the points are centred and divided by the spacing. The
+//! original's constants were given in voxels of its 256 grid, whose points
+//! are one voxel apart: they carry over unchanged.
+//!
+//! Gradients are written by hand: a curve sample's chamfer term pulls it
+//! along the unit vector from its nearest point, a point's term pushes its
+//! nearest sample the other way, and both reach the control points through
+//! the Bernstein basis. Nearest neighbours come from a static k-d tree over
+//! the points (with a cell lookup near them) and a k-d tree over the moving
+//! samples rebuilt at every step; both cores work through rayon.
 //!
 //! Every random choice is drawn from generators seeded by
-//! [`FitConfig::seed`] and split into independent streams per stage, step
-//! and chunk, so the result does not depend on the number of threads.
+//! [`FitConfig::seed`] and split into independent streams per stage and
+//! step, and every reduction runs in a fixed order, so the result does not
+//! depend on the number of threads.
 
 mod cleanup;
 mod geom;
@@ -131,30 +146,11 @@ pub enum LineInit {
         min_seed_neighbours: usize,
         /// Stop after this many rounds in a row without a supported line.
         max_failures: usize,
-        /// A line is refused when the RMS distance of its points from it
-        /// exceeds this fraction of `inlier_distance`: points filling the
-        /// whole search cylinder (0.71 for an even spread) are scatter, not
-        /// the tube around an edge. 1 or more disables the check.
-        max_spread: f64,
-    },
-    /// Data-driven, for curved edges too: trace the tube's centreline from
-    /// the most line-like remaining point (the centroid of each
-    /// cross-section, stepping along the local PCA direction, both ways,
-    /// until the points end or the path turns sharply), then cut the traced
-    /// path into lines (Douglas-Peucker) and polish them with
-    /// [`Stage1Config::steps`] Adam steps against the points near them.
-    Trace {
-        /// Neighbourhood radius of the PCA and the cross-sections (spacings).
-        radius: f64,
-        /// Step along the path (spacings).
-        step: f64,
-        /// The path stops where its direction turns by more than this many
-        /// degrees in one step.
-        max_turn: f64,
-        /// Largest distance of the path from its lines (spacings).
-        split_tolerance: f64,
-        /// A seed needs more neighbours than this within `radius`.
-        min_seed_neighbours: usize,
+        /// A line is refused unless this fraction of its points lies within
+        /// half of `inlier_distance` of it: points filling the whole search
+        /// cylinder evenly (a quarter of them there) are scatter, not the
+        /// tube around an edge. 0 disables the check.
+        min_core: f64,
     },
 }
 
@@ -263,6 +259,9 @@ pub struct CleanupConfig {
     pub corner_window: f64,
     /// Curve ends this close together meet in a junction (spacings).
     pub junction_radius: f64,
+    /// A free end also joins the nearest junction or curve end lying ahead
+    /// of it (within 60 degrees of its direction) up to this far (spacings).
+    pub join_reach: f64,
     /// Merge two curves meeting smoothly in a two-curve junction into one
     /// cubic if that raises the mean distance of the points they explain by
     /// at most this much (spacings); `None` never merges.
@@ -279,6 +278,10 @@ pub struct CleanupConfig {
     /// Learning rate of the final refinement (spacings; cosine decay to a
     /// hundredth of it).
     pub refine_lr: f64,
+    /// Sample noise of the final refinement (standard deviation per
+    /// coordinate, spacings); a little more than stage 2's centres the
+    /// curves better in thick tubes.
+    pub refine_noise: f64,
 }
 
 impl Default for FitConfig {
@@ -297,7 +300,7 @@ impl Default for FitConfig {
                     max_gap: 3.0,
                     min_seed_neighbours: 5,
                     max_failures: 3,
-                    max_spread: 0.66,
+                    min_core: 0.4,
                 },
                 steps: 0,
                 ..Stage1Config::original()
@@ -328,11 +331,13 @@ impl Default for CleanupConfig {
             corner_angle: Some(30.0),
             corner_window: 12.0,
             junction_radius: 4.0,
-            merge_tolerance: Some(0.05),
-            smooth_angle: 25.0,
+            join_reach: 8.0,
+            merge_tolerance: Some(0.1),
+            smooth_angle: 35.0,
             line_tolerance: Some(0.05),
             refine_steps: 150,
             refine_lr: 0.2,
+            refine_noise: 1.0,
         }
     }
 }
@@ -449,18 +454,6 @@ impl FitConfig {
                 pos("stage1.init.inlier_distance", inlier_distance)?;
                 pos("stage1.init.max_gap", max_gap)?;
             }
-            LineInit::Trace {
-                radius,
-                step,
-                max_turn,
-                split_tolerance,
-                ..
-            } => {
-                pos("stage1.init.radius", radius)?;
-                pos("stage1.init.step", step)?;
-                pos("stage1.init.max_turn", max_turn)?;
-                pos("stage1.init.split_tolerance", split_tolerance)?;
-            }
         }
         let s2 = &self.stage2;
         pos("stage2.lr", s2.lr)?;
@@ -486,8 +479,10 @@ impl FitConfig {
             nonneg("cleanup.trim_distance", c.trim_distance)?;
             pos("cleanup.corner_window", c.corner_window)?;
             nonneg("cleanup.junction_radius", c.junction_radius)?;
+            nonneg("cleanup.join_reach", c.join_reach)?;
             nonneg("cleanup.smooth_angle", c.smooth_angle)?;
             pos("cleanup.refine_lr", c.refine_lr)?;
+            nonneg("cleanup.refine_noise", c.refine_noise)?;
             if let Some(a) = c.corner_angle {
                 pos("cleanup.corner_angle", a)?;
             }

@@ -260,19 +260,9 @@ pub(crate) struct Work {
     ends: Vec<(f64, usize)>,
 }
 
-/// Size (a power of two) of the table of 3D standard normal deviates the
-/// sample noise is drawn from.
-const NOISE_TABLE: usize = 1 << 16;
-
-/// The noise table, built once from a fixed seed.
-fn noise_table() -> &'static [[f64; 3]] {
-    static TABLE: std::sync::OnceLock<Vec<[f64; 3]>> = std::sync::OnceLock::new();
-    TABLE.get_or_init(|| {
-        let mut flat = vec![0.0; NOISE_TABLE * 3];
-        fill_normals(&mut rng(0x6e65_665f_6e6f_6973, 0, 0), &mut flat);
-        flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
-    })
-}
+/// Sample points of a chunk of this many noiseless samples share one seeded
+/// noise stream: deterministic whatever the number of threads.
+const NOISE_CHUNK: usize = 256;
 
 /// The chamfer loss `gamma * mean_s |s - nn(s)| + mean_t |t - nn(t)|` of the
 /// noisy samples `s` of `bundle` against `targets`, and its gradient with
@@ -302,31 +292,28 @@ pub(crate) fn chamfer_gradient(
     let target_pts = &targets.points;
     work.per_curve.resize(bundle.len(), [[0.0; 3]; 4]);
 
-    // 1. Noisy samples: the noise of each step is a random walk through a
-    //    fixed table of normal deviates (a fresh start and an odd stride per
-    //    step), far cheaper than drawing anew and just as good here.
+    // 1. Noisy samples.
     let sigma = spec.sigma;
-    let table = noise_table();
-    let mut r = rng(noise_seed, 0, 0);
-    let start: usize = r.random_range(0..NOISE_TABLE);
-    let stride: usize = r.random_range(0..NOISE_TABLE / 2) * 2 + 1;
     work.samples
-        .par_iter_mut()
+        .par_chunks_mut(NOISE_CHUNK * copies)
         .enumerate()
-        .with_min_len(256)
-        .for_each(|(k, s)| {
-            let j = k / copies;
-            let c = bundle.curve(layout.pt_curve[j] as usize);
-            let p = eval_ctrl(c, layout.pt_t[j]);
-            if sigma > 0.0 {
-                let n = &table[start.wrapping_add(k.wrapping_mul(stride)) % NOISE_TABLE];
-                *s = [
-                    p[0] + sigma * n[0],
-                    p[1] + sigma * n[1],
-                    p[2] + sigma * n[2],
-                ];
-            } else {
-                *s = p;
+        .for_each(|(chunk, out)| {
+            let mut r = rng(noise_seed, chunk as u64, 0);
+            let mut noise = [0.0f64; 3];
+            for (k, s) in out.iter_mut().enumerate() {
+                let j = chunk * NOISE_CHUNK + k / copies;
+                let c = bundle.curve(layout.pt_curve[j] as usize);
+                let p = eval_ctrl(c, layout.pt_t[j]);
+                if sigma > 0.0 {
+                    fill_normals(&mut r, &mut noise);
+                    *s = [
+                        p[0] + sigma * noise[0],
+                        p[1] + sigma * noise[1],
+                        p[2] + sigma * noise[2],
+                    ];
+                } else {
+                    *s = p;
+                }
             }
         });
 

@@ -4,7 +4,7 @@ use rand::Rng;
 use rayon::prelude::*;
 
 use super::geom::{Moments, add, lerp, scale, seg_dist2};
-use super::index::{Grid, KdIndex, P3, dist2, dot, sub};
+use super::index::{Grid, KdIndex, P3, dot, sub};
 use super::optim::{Adam, Bundle, ChamferSpec, Layout, Targets, Work, chamfer_gradient, mix, rng};
 use super::{FitProgress, LineInit, Stage1Config};
 
@@ -24,7 +24,6 @@ pub(crate) fn run(
     match &cfg.init {
         LineInit::Centroid => run_centroid(points, cfg, seed, progress),
         LineInit::Ransac { .. } => run_ransac(points, cfg, seed, progress),
-        LineInit::Trace { .. } => run_trace(points, cfg, seed, progress),
     }
 }
 
@@ -139,7 +138,7 @@ fn run_ransac(
         max_gap,
         min_seed_neighbours,
         max_failures,
-        max_spread,
+        min_core,
     } = cfg.init
     else {
         return Stage1Result {
@@ -188,7 +187,7 @@ fn run_ransac(
                     seed_radius,
                     inlier_distance,
                     max_gap,
-                    max_spread,
+                    min_core,
                 )
             })
             .collect::<Vec<_>>()
@@ -287,7 +286,7 @@ fn grow_line(
     seed_radius: f64,
     inlier_distance: f64,
     max_gap: f64,
-    max_spread: f64,
+    min_core: f64,
 ) -> Option<Candidate> {
     let mut m = Moments::default();
     grid.for_each_within(points, &points[s], seed_radius, |i, _| {
@@ -336,18 +335,18 @@ fn grow_line(
             add(&mean, &scale(&dir, proj[a].0)),
             add(&mean, &scale(&dir, proj[b].0)),
         ];
-        // Points filling the whole search cylinder are scatter, not an edge
-        // (a tube is narrower than the cylinder).
-        let spread = proj[a..=b]
+        // Points filling the whole search cylinder evenly are scatter, not
+        // an edge: only a quarter of them lie within half its radius, while
+        // the tube around an edge is concentrated near its axis.
+        let core = proj[a..=b]
             .iter()
-            .map(|x| {
+            .filter(|x| {
                 let v = sub(&points[x.1], &mean);
                 let t = dot(&v, &dir);
-                dot(&v, &v) - t * t
+                4.0 * (dot(&v, &v) - t * t) <= r2
             })
-            .sum::<f64>()
-            / (b + 1 - a) as f64;
-        best = (spread <= (max_spread * inlier_distance).powi(2)).then_some(Candidate {
+            .count();
+        best = (core as f64 >= min_core * (b + 1 - a) as f64).then_some(Candidate {
             line,
             support: b + 1 - a,
         });
@@ -360,247 +359,4 @@ fn grow_line(
         }
     }
     best
-}
-
-/// Traced initialisation: see [`LineInit::Trace`].
-fn run_trace(
-    points: &[P3],
-    cfg: &Stage1Config,
-    seed: u64,
-    progress: &mut dyn FnMut(FitProgress),
-) -> Stage1Result {
-    let LineInit::Trace {
-        radius,
-        step,
-        max_turn,
-        split_tolerance,
-        min_seed_neighbours,
-    } = cfg.init
-    else {
-        return Stage1Result {
-            lines: Vec::new(),
-            rounds: 0,
-        };
-    };
-    let grid = Grid::new(points, radius);
-    // Seeds in order of how line-like their neighbourhood is (mid-edge
-    // points first, junction blobs and outliers last or never).
-    let score: Vec<f64> = points
-        .par_iter()
-        .map(|p| {
-            let mut m = Moments::default();
-            grid.for_each_within(points, p, radius, |i, _| m.add(&points[i]));
-            match m.pca() {
-                Some((_, _, ev)) if m.count() > min_seed_neighbours && ev[0] > 0.0 => {
-                    (ev[0] - ev[1]) / ev[0]
-                }
-                _ => -1.0,
-            }
-        })
-        .collect();
-    let mut order: Vec<usize> = (0..points.len()).filter(|&i| score[i] >= 0.0).collect();
-    order.sort_by(|&a, &b| score[b].total_cmp(&score[a]).then(a.cmp(&b)));
-    let tracer = Tracer {
-        points,
-        grid: &grid,
-        radius,
-        step,
-        cos_turn: max_turn.to_radians().cos(),
-    };
-    let mut alive = vec![true; points.len()];
-    let mut n_alive = points.len();
-    let mut lines = Vec::new();
-    let mut rounds = 0;
-    let mut cursor = 0;
-    let mut work = Work::default();
-    while rounds < cfg.max_rounds && n_alive >= cfg.stop_below.max(1) {
-        while cursor < order.len() && !alive[order[cursor]] {
-            cursor += 1;
-        }
-        let Some(&s) = order.get(cursor) else { break };
-        rounds += 1;
-        let path = tracer.trace(&alive, s);
-        let mut new_lines = douglas_peucker(&path, split_tolerance);
-        if cfg.steps > 0 {
-            for (k, l) in new_lines.iter_mut().enumerate() {
-                *l = polish(points, &alive, *l, cfg, seed, rounds * 1000 + k, &mut work);
-            }
-        }
-        // Delete along the path (and the seed, so that progress is certain).
-        let r2 = cfg.delete_radius * cfg.delete_radius;
-        let mut removed = 0;
-        let mut kill = |i: usize, alive: &mut [bool]| {
-            if alive[i] {
-                alive[i] = false;
-                removed += 1;
-            }
-        };
-        kill(s, &mut alive);
-        let mut hits = Vec::new();
-        for w in path.windows(2).chain(std::iter::once(&path[..1])) {
-            let (a, b) = (w[0], *w.last().unwrap_or(&w[0]));
-            let mid = lerp(&a, &b, 0.5);
-            let reach = cfg.delete_radius + 0.5 * dot(&sub(&b, &a), &sub(&b, &a)).sqrt();
-            hits.clear();
-            grid.for_each_within(points, &mid, reach, |i, _| {
-                if alive[i] && seg_dist2(&points[i], &a, &b) <= r2 {
-                    hits.push(i);
-                }
-            });
-            for &i in &hits {
-                kill(i, &mut alive);
-            }
-        }
-        n_alive -= removed;
-        if removed > cfg.min_support {
-            lines.extend(new_lines);
-        }
-        progress(FitProgress::Stage1 {
-            round: rounds,
-            lines: lines.len(),
-            remaining: n_alive,
-        });
-    }
-    Stage1Result { lines, rounds }
-}
-
-/// Follows the centreline of a tube of points.
-struct Tracer<'a> {
-    points: &'a [P3],
-    grid: &'a Grid,
-    radius: f64,
-    step: f64,
-    cos_turn: f64,
-}
-
-impl Tracer<'_> {
-    /// The path through seed `s`, both ways.
-    fn trace(&self, alive: &[bool], s: usize) -> Vec<P3> {
-        let Some((c0, d0)) = self.local_line(alive, &self.points[s]) else {
-            return vec![self.points[s]];
-        };
-        let fwd = self.walk(alive, c0, d0, None);
-        let closed = fwd
-            .last()
-            .is_some_and(|p| dist2(p, &c0) <= self.step * self.step * 1.01);
-        let mut path: Vec<P3> = if closed {
-            Vec::new()
-        } else {
-            let mut back = self.walk(alive, c0, scale(&d0, -1.0), fwd.last().copied());
-            back.reverse();
-            back
-        };
-        path.push(c0);
-        path.extend(fwd);
-        path
-    }
-
-    /// Mean and principal direction of the live points within `radius`.
-    fn local_line(&self, alive: &[bool], q: &P3) -> Option<(P3, P3)> {
-        let mut m = Moments::default();
-        self.grid
-            .for_each_within(self.points, q, self.radius, |i, _| {
-                if alive[i] {
-                    m.add(&self.points[i]);
-                }
-            });
-        if m.count() < 3 {
-            return None;
-        }
-        m.pca().map(|(c, d, _)| (c, d))
-    }
-
-    /// Steps from `c` along `d` while live points continue the path; a loop
-    /// back to the start ends it at the start.
-    fn walk(&self, alive: &[bool], start: P3, d: P3, stop_at: Option<P3>) -> Vec<P3> {
-        let mut out = Vec::new();
-        let (mut c, mut d) = (start, d);
-        let max_steps = 100_000;
-        let mut travelled = 0.0;
-        for _ in 0..max_steps {
-            let q = add(&c, &scale(&d, self.step));
-            // Centroid of the cross-section of the tube at q.
-            let mut m = Moments::default();
-            let half = self.step.max(1.0);
-            self.grid
-                .for_each_within(self.points, &q, self.radius, |i, _| {
-                    if alive[i] && dot(&sub(&self.points[i], &q), &d).abs() <= half {
-                        m.add(&self.points[i]);
-                    }
-                });
-            if m.count() < 2 {
-                break;
-            }
-            let next = m.mean();
-            let Some(dn) = self.local_line(alive, &next).map(|(_, dn)| {
-                if dot(&dn, &d) < 0.0 {
-                    scale(&dn, -1.0)
-                } else {
-                    dn
-                }
-            }) else {
-                break;
-            };
-            let moved = sub(&next, &c);
-            let len = dot(&moved, &moved).sqrt();
-            if len < 0.25 * self.step
-                || dot(&moved, &d) < self.cos_turn * len
-                || dot(&dn, &d) < self.cos_turn
-            {
-                break;
-            }
-            travelled += len;
-            // Back at the start (a loop) or at the other half's end.
-            if travelled > 4.0 * self.radius && dist2(&next, &start) <= self.step * self.step {
-                out.push(start);
-                break;
-            }
-            if let Some(e) = stop_at
-                && dist2(&next, &e) <= self.step * self.step
-            {
-                break;
-            }
-            out.push(next);
-            c = next;
-            d = dn;
-        }
-        out
-    }
-}
-
-/// Douglas-Peucker: the fewest vertices of `path` such that every path
-/// point is within `tol` of the resulting lines.
-fn douglas_peucker(path: &[P3], tol: f64) -> Vec<[P3; 2]> {
-    if path.len() < 2 {
-        return Vec::new();
-    }
-    let mut keep = vec![false; path.len()];
-    keep[0] = true;
-    keep[path.len() - 1] = true;
-    let mut stack = vec![(0usize, path.len() - 1)];
-    let t2 = tol * tol;
-    while let Some((a, b)) = stack.pop() {
-        let mut best = (0.0, a);
-        for k in a + 1..b {
-            let d = seg_dist2(&path[k], &path[a], &path[b]);
-            if d > best.0 {
-                best = (d, k);
-            }
-        }
-        if best.0 > t2 {
-            keep[best.1] = true;
-            stack.push((a, best.1));
-            stack.push((best.1, b));
-        }
-    }
-    let v: Vec<P3> = path
-        .iter()
-        .zip(&keep)
-        .filter(|(_, k)| **k)
-        .map(|(p, _)| *p)
-        .collect();
-    v.windows(2)
-        .filter(|w| dist2(&w[0], &w[1]) > 0.0)
-        .map(|w| [w[0], w[1]])
-        .collect()
 }
