@@ -105,6 +105,72 @@ impl Adam {
     }
 }
 
+/// Parameters per mask word (one bit each) in [`Adam::step_masked`].
+pub const MASK_BITS: usize = 64;
+
+/// Words of a mask over `n` parameters for [`Adam::step_masked`].
+pub fn mask_words(n: usize) -> usize {
+    n.div_ceil(MASK_BITS)
+}
+
+/// Sets the mask bit of each index (duplicates are fine).
+pub fn mark(mask: &mut [u64], indices: &[u32]) {
+    for &i in indices {
+        let i = i as usize;
+        mask[i / MASK_BITS] |= 1 << (i % MASK_BITS);
+    }
+}
+
+impl Adam {
+    /// The lazy step of [`Adam::step_sparse`] over the parameters whose bit is set in `mask`
+    /// (bit `i % 64` of word `i / 64`), which also zeroes those entries of `grad`. It walks
+    /// the parameters in order and in parallel, so it stays fast when the set is large and
+    /// scattered over a big grid (a random-order index list misses the cache on every entry).
+    ///
+    /// # Panics
+    /// If `mask` has fewer than [`mask_words`]`(params.len())` words, or `grad` is shorter
+    /// than `params` (programming errors, not user input).
+    pub fn step_masked(&mut self, params: &mut [f32], grad: &mut [f32], mask: &[u64]) {
+        assert!(mask.len() >= mask_words(params.len()) && grad.len() >= params.len());
+        self.t += 1;
+        let AdamConfig {
+            lr,
+            beta1,
+            beta2,
+            eps,
+        } = self.config;
+        let bc1 = 1.0 - beta1.powi(self.t as i32);
+        let bc2 = 1.0 - beta2.powi(self.t as i32);
+        let step = lr * bc2.sqrt() / bc1;
+        const WORDS: usize = 256;
+        const SPAN: usize = WORDS * MASK_BITS;
+        let n = params.len();
+        params
+            .par_chunks_mut(SPAN)
+            .zip(grad[..n].par_chunks_mut(SPAN))
+            .zip(self.m.par_chunks_mut(SPAN).zip(self.v.par_chunks_mut(SPAN)))
+            .zip(mask.par_chunks(WORDS))
+            .for_each(|(((p, g), (m, v)), words)| {
+                for (w, &bits) in words.iter().enumerate() {
+                    let mut bits = bits;
+                    while bits != 0 {
+                        let i = w * MASK_BITS + bits.trailing_zeros() as usize;
+                        bits &= bits - 1;
+                        if i >= p.len() {
+                            break;
+                        }
+                        let gi = std::mem::take(&mut g[i]);
+                        let mi = beta1 * m[i] + (1.0 - beta1) * gi;
+                        let vi = beta2 * v[i] + (1.0 - beta2) * gi * gi;
+                        m[i] = mi;
+                        v[i] = vi;
+                        p[i] -= step * mi / (vi.sqrt() + eps);
+                    }
+                }
+            });
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -131,6 +197,45 @@ mod tests {
         for (i, v) in x.iter().enumerate() {
             assert!((v - i as f32).abs() < 1e-3, "{i}: {v}");
         }
+    }
+
+    #[test]
+    fn masked_step_matches_the_sparse_step() {
+        let n = 70_000;
+        let init: Vec<f32> = (0..n).map(|i| (i % 17) as f32 * 0.1).collect();
+        let idx: Vec<u32> = (0..n as u32)
+            .filter(|i| i % 7 == 3 || i % 64 == 63)
+            .collect();
+        let grad: Vec<f32> = (0..n)
+            .map(|i| {
+                if idx.binary_search(&(i as u32)).is_ok() {
+                    (i % 5) as f32 - 2.0
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let cfg = AdamConfig {
+            lr: 0.1,
+            ..Default::default()
+        };
+        let (mut a, mut b) = (init.clone(), init);
+        let (mut oa, mut ob) = (Adam::new(n, cfg), Adam::new(n, cfg));
+        let mut mask = vec![0u64; mask_words(n)];
+        // Duplicates and any order are fine.
+        let mut shuffled: Vec<u32> = idx.iter().rev().copied().collect();
+        shuffled.extend_from_slice(&idx[..100]);
+        mark(&mut mask, &shuffled);
+        for _ in 0..3 {
+            oa.step_sparse(&mut a, &grad, &idx);
+            let mut g = grad.clone();
+            ob.step_masked(&mut b, &mut g, &mask);
+            assert!(
+                g.iter().all(|&x| x == 0.0),
+                "the masked step zeroes its gradients"
+            );
+        }
+        assert_eq!(a, b);
     }
 
     #[test]

@@ -6,7 +6,9 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use nef_data::Scene;
-use nef_field::{Adam, AdamConfig, Field, FieldCheckpoint, FieldError, VoxelField};
+use nef_field::{
+    Adam, AdamConfig, Field, FieldCheckpoint, FieldError, MASK_BITS, VoxelField, mark, mask_words,
+};
 use rand::SeedableRng;
 use rand_pcg::Pcg32;
 use rayon::prelude::*;
@@ -419,6 +421,8 @@ struct Chunk<T> {
     tape: T,
     grad: Vec<f32>,
     touched: Vec<u32>,
+    /// Bit set of `touched` (see [`Adam::step_masked`]).
+    mask: Vec<u64>,
     sparse: bool,
     neg_samples: usize,
     d_beta: f64,
@@ -445,6 +449,7 @@ impl<T: Default> Chunk<T> {
             tape: T::default(),
             grad: vec![0.0; n_params],
             touched: Vec::new(),
+            mask: vec![0; mask_words(n_params)],
             sparse: false,
             neg_samples: 0,
             d_beta: 0.0,
@@ -567,6 +572,7 @@ fn forward_backward<F: Trainable>(c: &mut Chunk<F::Tape>, field: &F, rays: &[Tra
     c.touched.clear();
     field.touched(&c.tape, &mut c.touched);
     c.sparse = !c.touched.is_empty();
+    mark(&mut c.mask, &c.touched);
 }
 
 /// Trains `field` on `scene`'s views. `progress` is called after every step.
@@ -621,8 +627,6 @@ pub fn train<F: Trainable>(
             ..AdamConfig::default()
         },
     );
-    let mut stamp: Vec<u32> = Vec::new();
-    let mut union: Vec<u32> = Vec::new();
     let mut rays: Vec<TrainRay> = Vec::with_capacity(config.batch_rays);
     let mut targets: Vec<f32> = Vec::with_capacity(config.batch_rays);
     let mut curve = Vec::new();
@@ -646,8 +650,8 @@ pub fn train<F: Trainable>(
                 adam = Adam::new(field.num_params(), adam_cfg);
                 for c in &mut chunks {
                     c.grad = vec![0.0; field.num_params()];
+                    c.mask = vec![0; mask_words(field.num_params())];
                 }
-                stamp = Vec::new();
             }
             next_upsample += 1;
         }
@@ -716,31 +720,31 @@ pub fn train<F: Trainable>(
         if samples == 0 {
             // Nothing was sampled: no gradient, no step.
         } else if sparse {
-            if stamp.len() != g0.grad.len() {
-                stamp = vec![u32::MAX; g0.grad.len()];
-            }
-            let tag = (step % u64::from(u32::MAX)) as u32;
-            union.clear();
-            for &i in &g0.touched {
-                if stamp[i as usize] != tag {
-                    stamp[i as usize] = tag;
-                    union.push(i);
-                }
-            }
+            // Touched sets as bit masks, walked in parameter order and in parallel: the
+            // grids are far larger than the cache, so scattered index lists would miss it
+            // on every entry.
+            const WORDS: usize = 256;
+            const SPAN: usize = WORDS * MASK_BITS;
             for c in rest.iter_mut() {
-                for &i in &c.touched {
-                    let v = std::mem::take(&mut c.grad[i as usize]);
-                    g0.grad[i as usize] += v;
-                    if stamp[i as usize] != tag {
-                        stamp[i as usize] = tag;
-                        union.push(i);
-                    }
-                }
+                g0.grad
+                    .par_chunks_mut(SPAN)
+                    .zip(c.grad.par_chunks_mut(SPAN))
+                    .zip(g0.mask.par_chunks_mut(WORDS))
+                    .zip(c.mask.par_chunks_mut(WORDS))
+                    .for_each(|(((a, b), ma), mb)| {
+                        for (w, bits) in mb.iter_mut().enumerate() {
+                            let mut x = std::mem::take(bits);
+                            ma[w] |= x;
+                            while x != 0 {
+                                let i = w * MASK_BITS + x.trailing_zeros() as usize;
+                                x &= x - 1;
+                                a[i] += std::mem::take(&mut b[i]);
+                            }
+                        }
+                    });
             }
-            adam.step_sparse(field.params_mut(), &g0.grad, &union);
-            for &i in &union {
-                g0.grad[i as usize] = 0.0;
-            }
+            adam.step_masked(field.params_mut(), &mut g0.grad, &g0.mask);
+            g0.mask.par_chunks_mut(WORDS).for_each(|m| m.fill(0));
         } else {
             for c in rest.iter_mut() {
                 g0.grad
