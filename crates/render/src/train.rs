@@ -165,10 +165,10 @@ impl TrainConfig {
     /// The fast voxel field's recipe: 64^3 -> 128^3 -> 256^3 over an occupancy grid from
     /// back-projection (a cell is kept if its centre falls on 2-pixel-dilated edge pixels in
     /// 30 % of the views), pruned every 100 steps where the density stays below 0.12;
-    /// 1000 steps of 4096 rays, Adam at 0.1 decaying to 0.01.
+    /// 2000 steps of 4096 rays, Adam at 0.1 decaying to 0.01.
     pub fn voxel() -> Self {
         Self {
-            steps: Some(1000),
+            steps: Some(2000),
             seconds: None,
             batch_rays: 4096,
             edge_fraction: 0.5,
@@ -922,6 +922,58 @@ mod tests {
         let v: serde_json::Value =
             serde_json::from_slice(&std::fs::read(d.path().join("train.json")).unwrap()).unwrap();
         assert_eq!(v["steps"], 60);
+    }
+
+    /// The paper's network (792,962 parameters, hand-written backward) on a short run: its
+    /// loss falls and its density concentrates on the cube's edges.
+    #[test]
+    fn the_paper_mlp_learns_the_wire_cube() {
+        let scene = wire_cube_scene(16, 48).unwrap();
+        let cfg = TrainConfig {
+            // The paper's learning rate; about two minutes on two cores.
+            steps: Some(300),
+            batch_rays: 256,
+            lr: 5e-4,
+            lr_schedule: LrSchedule::Constant,
+            upsample: Vec::new(),
+            ..small_config()
+        };
+        let mut f = nef_field::NefMlp::paper(0);
+        let density = |f: &nef_field::NefMlp, pts: &[[f32; 3]]| {
+            let mut e = vec![0.0; pts.len()];
+            f.edge_density(pts, &mut e);
+            e.iter().sum::<f32>() / e.len() as f32
+        };
+        let on: Vec<[f32; 3]> = crate::synthetic::wire_cube_points()
+            .iter()
+            .step_by(7)
+            .map(|p| [p.x as f32, p.y as f32, p.z as f32])
+            .collect();
+        // Off the edges: the face centres and the cube's centre, where no edge is.
+        let off: Vec<[f32; 3]> = [
+            [0.5, 0.5, 0.25],
+            [0.5, 0.5, 0.75],
+            [0.5, 0.25, 0.5],
+            [0.5, 0.75, 0.5],
+            [0.25, 0.5, 0.5],
+            [0.75, 0.5, 0.5],
+            [0.5, 0.5, 0.5],
+        ]
+        .to_vec();
+        let r = train(&scene, &mut f, &cfg, |_| {}).unwrap();
+        // It sits on a plateau for about 190 steps, then finds the edges.
+        let first = r.curve[0].loss;
+        let tail = &r.curve[r.curve.len() - 20..];
+        let last = tail.iter().map(|c| c.loss).sum::<f32>() / 20.0;
+        assert!(
+            last < 0.7 * first,
+            "loss {first} -> {last} (mean of the last 20 steps)"
+        );
+        let (d_on, d_off) = (density(&f, &on), density(&f, &off));
+        assert!(
+            d_on > 10.0 * d_off,
+            "density on the edges {d_on}, off them {d_off}"
+        );
     }
 
     #[test]
