@@ -93,6 +93,26 @@ impl PointCloud {
         self.points.is_empty()
     }
 
+    /// Keeps the points (and their property values) where `keep[i]` is true; points past
+    /// the end of `keep` are kept. Returns how many went.
+    pub fn retain_mask(&mut self, keep: &[bool]) -> usize {
+        let flag = |i: usize| keep.get(i).copied().unwrap_or(true);
+        let before = self.points.len();
+        let mut i = 0;
+        self.points.retain(|_| {
+            i += 1;
+            flag(i - 1)
+        });
+        for p in &mut self.properties {
+            let mut i = 0;
+            p.values.retain(|_| {
+                i += 1;
+                flag(i - 1)
+            });
+        }
+        before - self.points.len()
+    }
+
     /// The axis-aligned bounding box `(min, max)`, or `None` for an empty cloud.
     /// NaN coordinates are ignored.
     pub fn bounds(&self) -> Option<(Point3<f64>, Point3<f64>)> {
@@ -152,6 +172,22 @@ fn check_property_name(name: &str) -> Result<(), CloudError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn retain_mask_keeps_points_and_properties_together() {
+        let mut c = PointCloud::new(vec![
+            Point3::new(0.0, 0.0, 0.0),
+            Point3::new(1.0, 0.0, 0.0),
+            Point3::new(2.0, 0.0, 0.0),
+        ])
+        .with_property("density", vec![0.1, 0.2, 0.3])
+        .unwrap();
+        assert_eq!(c.retain_mask(&[true, false]), 1);
+        assert_eq!(c.points.len(), 2);
+        assert_eq!(c.points[1].x, 2.0);
+        assert_eq!(c.property("density").unwrap(), &[0.1, 0.3]);
+        c.validate().unwrap();
+    }
 
     fn cloud() -> PointCloud {
         PointCloud::new(vec![

@@ -110,6 +110,8 @@ pub struct ReconstructConfig {
     pub train: TrainConfig,
     /// Point extraction.
     pub extract: ExtractConfig,
+    /// Drops extracted points that look like silhouettes of curved faces; `None` keeps all.
+    pub silhouette_filter: Option<SilhouetteFilter>,
     /// Curve fitting.
     pub fit: FitConfig,
     /// Ground-truth folder; default `SCENE/gt` when it exists.
@@ -128,11 +130,40 @@ impl Default for ReconstructConfig {
             resolution: Some(400),
             train: TrainConfig::voxel(),
             extract: ExtractConfig::default(),
+            silhouette_filter: Some(SilhouetteFilter::default()),
             fit: FitConfig::default(),
             gt_dir: None,
             evaluate: true,
             previews: 3,
             preview_size: 800,
+        }
+    }
+}
+
+/// The silhouette filter. A sharp edge is an edge pixel from a broad set of view directions.
+/// A point on a curved face is one only where it lies on the silhouette, that is, from
+/// directions perpendicular to the face normal. So the mean `d d^T` of the directions `d` of
+/// the views in which a point falls on an edge pixel has one eigenvalue near 0 and two large
+/// ones. A point goes when its smallest eigenvalue is below `min_spread` and the middle one
+/// above it (a small cluster of directions, e.g. an edge seen from few views, stays).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SilhouetteFilter {
+    /// Eigenvalue threshold (uniform directions give 1/3 each).
+    pub min_spread: f64,
+    /// Edge pixels are above this value.
+    pub edge_threshold: f32,
+    /// Dilation of the edge maps (pixels).
+    pub dilate_px: u32,
+}
+
+impl Default for SilhouetteFilter {
+    /// Measured on ABC 00000006 (drops 3 of its 5163 points within 0.01 of the GT) and the
+    /// synthetic cylinder (drops 5368 of its 6905 points farther than that).
+    fn default() -> Self {
+        Self {
+            min_spread: 0.1,
+            edge_threshold: 0.3,
+            dilate_px: 1,
         }
     }
 }
@@ -190,8 +221,10 @@ pub struct StageSeconds {
 pub struct Counts {
     /// Training views.
     pub views: usize,
-    /// Extracted points.
+    /// Extracted points (after the silhouette filter).
     pub points: usize,
+    /// Points the silhouette filter dropped.
+    pub silhouette_dropped: usize,
     /// Curves in all.
     pub curves: usize,
     /// Lines.
@@ -295,7 +328,24 @@ pub fn reconstruct(
         fraction: 0.0,
         message: "querying the field".into(),
     });
-    let extraction = nef_points::extract(&field, &scene.bounds, &cfg.extract, None)?;
+    let mut extraction = nef_points::extract(&field, &scene.bounds, &cfg.extract, None)?;
+    let silhouette_dropped = match &cfg.silhouette_filter {
+        Some(f) => {
+            let settings = nef_render::BackProjection {
+                resolution: 1,
+                edge_threshold: f.edge_threshold,
+                dilate_px: f.dilate_px,
+                min_view_fraction: 0.0,
+            };
+            let spread = nef_render::edge_view_spread(&scene, &extraction.cloud.points, &settings);
+            let keep: Vec<bool> = spread
+                .iter()
+                .map(|(e, _)| !(e[0] < f.min_spread && e[1] > f.min_spread))
+                .collect();
+            extraction.cloud.retain_mask(&keep)
+        }
+        None => 0,
+    };
     nef_cloud::write_ply(
         &staging.path("points.ply"),
         &extraction.cloud,
@@ -360,6 +410,7 @@ pub fn reconstruct(
     let counts = Counts {
         views: scene.views.len(),
         points: extraction.cloud.len(),
+        silhouette_dropped,
         curves: curves.len(),
         lines: kinds.lines,
         cubics: kinds.cubics,
@@ -375,6 +426,7 @@ pub fn reconstruct(
             "resolution": cfg.resolution,
             "train": &cfg.train,
             "extract": &cfg.extract,
+            "silhouette_filter": cfg.silhouette_filter.map(|f| format!("{f:?}")),
             "fit": format!("{:?}", cfg.fit),
         }),
         seconds,

@@ -180,11 +180,7 @@ impl OccupancyGrid {
     /// projects onto (dilated) edge pixels in enough of the views that see it.
     pub fn from_backprojection(scene: &Scene, settings: &BackProjection) -> Self {
         let mut grid = Self::full(&scene.bounds, settings.resolution);
-        let dilated: Vec<Vec<bool>> = scene
-            .views
-            .par_iter()
-            .map(|v| dilate(&v.edge.data, v.edge.width, v.edge.height, settings))
-            .collect();
+        let masks = dilated_masks(scene, settings);
         let res = grid.res;
         let g = &grid;
         let cells: Vec<bool> = (0..res * res * res)
@@ -193,20 +189,7 @@ impl OccupancyGrid {
                 let (i, j, k) = (c % res, (c / res) % res, c / (res * res));
                 let p = g.cell_center(i, j, k);
                 let p = Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
-                let (mut seen, mut hit) = (0usize, 0usize);
-                for (view, mask) in scene.views.iter().zip(&dilated) {
-                    let Some(uv) = view.camera.project(&p) else {
-                        continue;
-                    };
-                    let (w, h) = (view.edge.width, view.edge.height);
-                    if !(uv.x >= 0.0 && uv.y >= 0.0 && uv.x < f64::from(w) && uv.y < f64::from(h)) {
-                        continue;
-                    }
-                    seen += 1;
-                    if mask[uv.y as usize * w as usize + uv.x as usize] {
-                        hit += 1;
-                    }
-                }
+                let (seen, hit) = edge_views(scene, &masks, &p);
                 seen > 0 && hit as f32 >= settings.min_view_fraction * seen as f32
             })
             .collect();
@@ -328,5 +311,141 @@ impl Sampler for OccupancySampler {
             }
             t += self.step;
         }
+    }
+}
+
+fn dilated_masks(scene: &Scene, settings: &BackProjection) -> Vec<Vec<bool>> {
+    scene
+        .views
+        .par_iter()
+        .map(|v| dilate(&v.edge.data, v.edge.width, v.edge.height, settings))
+        .collect()
+}
+
+/// How many views see `p` (it projects inside the image), and on how many of them it falls
+/// on a (dilated) edge pixel.
+fn edge_views(scene: &Scene, masks: &[Vec<bool>], p: &Point3<f64>) -> (usize, usize) {
+    let (mut seen, mut hit) = (0usize, 0usize);
+    for (view, mask) in scene.views.iter().zip(masks) {
+        let Some(uv) = view.camera.project(p) else {
+            continue;
+        };
+        let (w, h) = (view.edge.width, view.edge.height);
+        if !(uv.x >= 0.0 && uv.y >= 0.0 && uv.x < f64::from(w) && uv.y < f64::from(h)) {
+            continue;
+        }
+        seen += 1;
+        if mask[uv.y as usize * w as usize + uv.x as usize] {
+            hit += 1;
+        }
+    }
+    (seen, hit)
+}
+
+/// For each point, the share of the views that see it in which it projects onto a (dilated,
+/// `settings.dilate_px`) edge pixel (above `settings.edge_threshold`); 0 where no view sees
+/// it. A sharp edge is an edge in most views that see it; a point on a curved face is one only
+/// where it lies on the silhouette, which moves with the viewpoint.
+pub fn edge_view_fractions(
+    scene: &Scene,
+    points: &[Point3<f64>],
+    settings: &BackProjection,
+) -> Vec<f32> {
+    let masks = dilated_masks(scene, settings);
+    points
+        .par_iter()
+        .map(|p| {
+            let (seen, hit) = edge_views(scene, &masks, p);
+            if seen == 0 {
+                0.0
+            } else {
+                hit as f32 / seen as f32
+            }
+        })
+        .collect()
+}
+
+/// For each point: the eigenvalues (ascending) of the mean outer product `d d^T` of the unit
+/// view directions `d` of the views in which it projects onto a (dilated) edge pixel, and
+/// how many such views there are. A sharp edge is an edge from a broad set of directions;
+/// a silhouette on a curved face only from directions perpendicular to the face normal (a
+/// great circle: one eigenvalue near 0, the other two large).
+pub fn edge_view_spread(
+    scene: &Scene,
+    points: &[Point3<f64>],
+    settings: &BackProjection,
+) -> Vec<([f64; 3], usize)> {
+    let masks = dilated_masks(scene, settings);
+    points
+        .par_iter()
+        .map(|p| {
+            let mut m = nalgebra::Matrix3::<f64>::zeros();
+            let mut hit = 0usize;
+            for (view, mask) in scene.views.iter().zip(&masks) {
+                let Some(uv) = view.camera.project(p) else {
+                    continue;
+                };
+                let (w, h) = (view.edge.width, view.edge.height);
+                if !(uv.x >= 0.0 && uv.y >= 0.0 && uv.x < f64::from(w) && uv.y < f64::from(h)) {
+                    continue;
+                }
+                if mask[uv.y as usize * w as usize + uv.x as usize] {
+                    let d = (p - view.camera.pose.center()).normalize();
+                    m += d * d.transpose();
+                    hit += 1;
+                }
+            }
+            if hit == 0 {
+                return ([0.0; 3], 0);
+            }
+            let e = (m / hit as f64).symmetric_eigenvalues();
+            let mut v = [e[0], e[1], e[2]];
+            v.sort_by(f64::total_cmp);
+            (v, hit)
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synthetic::{wire_cube_points, wire_cube_scene};
+
+    #[test]
+    fn silhouette_like_hits_have_a_flat_spread_and_edges_a_broad_one() {
+        let mut scene = wire_cube_scene(40, 48).unwrap();
+        let settings = BackProjection {
+            resolution: 1,
+            edge_threshold: 0.3,
+            dilate_px: 1,
+            min_view_fraction: 0.0,
+        };
+        // The cube's edges are edges in every view: broad spread.
+        let on: Vec<Point3<f64>> = wire_cube_points().into_iter().step_by(97).collect();
+        let fractions = edge_view_fractions(&scene, &on, &settings);
+        assert!(fractions.iter().all(|&f| f > 0.9), "{fractions:?}");
+        for (e, hits) in edge_view_spread(&scene, &on, &settings) {
+            assert!(e[0] > 0.1 && hits > 30, "{e:?} {hits}");
+        }
+        // Now every pixel is an edge, but only in the views looking across z (as a face
+        // with normal z shows a silhouette only there): a flat spread.
+        let centre = Point3::new(0.5, 0.5, 0.5);
+        let mut equatorial = 0;
+        for v in &mut scene.views {
+            let d = (centre - v.camera.pose.center()).normalize();
+            let on_band = d.z.abs() < 0.2;
+            equatorial += usize::from(on_band);
+            let value = if on_band { 1.0 } else { 0.0 };
+            v.edge.data.iter_mut().for_each(|x| *x = value);
+        }
+        assert!(equatorial >= 3);
+        for (e, hits) in edge_view_spread(&scene, &[centre], &settings) {
+            assert_eq!(hits, equatorial);
+            assert!(e[0] < 0.05 && e[1] > 0.3, "{e:?}");
+        }
+        // Points nobody sees as an edge get nothing.
+        let far = Point3::new(50.0, 50.0, 50.0);
+        assert_eq!(edge_view_spread(&scene, &[far], &settings)[0].1, 0);
+        assert_eq!(edge_view_fractions(&scene, &[far], &settings)[0], 0.0);
     }
 }
