@@ -96,19 +96,17 @@ impl PointCloud {
     /// Keeps the points (and their property values) where `keep[i]` is true; points past
     /// the end of `keep` are kept. Returns how many went.
     pub fn retain_mask(&mut self, keep: &[bool]) -> usize {
-        let flag = |i: usize| keep.get(i).copied().unwrap_or(true);
-        let before = self.points.len();
-        let mut i = 0;
-        self.points.retain(|_| {
-            i += 1;
-            flag(i - 1)
-        });
-        for p in &mut self.properties {
+        fn retain_by_index<T>(v: &mut Vec<T>, keep: &[bool]) {
             let mut i = 0;
-            p.values.retain(|_| {
+            v.retain(|_| {
                 i += 1;
-                flag(i - 1)
+                keep.get(i - 1).copied().unwrap_or(true)
             });
+        }
+        let before = self.points.len();
+        retain_by_index(&mut self.points, keep);
+        for p in &mut self.properties {
+            retain_by_index(&mut p.values, keep);
         }
         before - self.points.len()
     }

@@ -52,18 +52,23 @@ impl Adam {
         self.t
     }
 
-    /// One step over every parameter. `params` and `grad` must have the state's length.
-    pub fn step(&mut self, params: &mut [f32], grad: &[f32]) {
+    /// Counts a step and returns its bias-corrected step size.
+    fn next_step(&mut self) -> f32 {
         self.t += 1;
         let AdamConfig {
-            lr,
-            beta1,
-            beta2,
-            eps,
+            lr, beta1, beta2, ..
         } = self.config;
         let bc1 = 1.0 - beta1.powi(self.t as i32);
         let bc2 = 1.0 - beta2.powi(self.t as i32);
-        let step = lr * bc2.sqrt() / bc1;
+        lr * bc2.sqrt() / bc1
+    }
+
+    /// One step over every parameter. `params` and `grad` must have the state's length.
+    pub fn step(&mut self, params: &mut [f32], grad: &[f32]) {
+        let step = self.next_step();
+        let AdamConfig {
+            beta1, beta2, eps, ..
+        } = self.config;
         params
             .par_chunks_mut(4096)
             .zip(grad.par_chunks(4096))
@@ -83,16 +88,10 @@ impl Adam {
     /// (each at most once): for grid fields whose batch touches few parameters. The step
     /// count and bias correction are global, as in [`Adam::step`].
     pub fn step_sparse(&mut self, params: &mut [f32], grad: &[f32], indices: &[u32]) {
-        self.t += 1;
+        let step = self.next_step();
         let AdamConfig {
-            lr,
-            beta1,
-            beta2,
-            eps,
+            beta1, beta2, eps, ..
         } = self.config;
-        let bc1 = 1.0 - beta1.powi(self.t as i32);
-        let bc2 = 1.0 - beta2.powi(self.t as i32);
-        let step = lr * bc2.sqrt() / bc1;
         for &i in indices {
             let i = i as usize;
             let g = grad[i];
@@ -132,18 +131,10 @@ impl Adam {
     /// than `params` (programming errors, not user input).
     pub fn step_masked(&mut self, params: &mut [f32], grad: &mut [f32], mask: &[u64]) {
         assert!(mask.len() >= mask_words(params.len()) && grad.len() >= params.len());
-        self.t += 1;
+        let step = self.next_step();
         let AdamConfig {
-            lr,
-            beta1,
-            beta2,
-            eps,
+            beta1, beta2, eps, ..
         } = self.config;
-        let bc1 = 1.0 - beta1.powi(self.t as i32);
-        let bc2 = 1.0 - beta2.powi(self.t as i32);
-        let step = lr * bc2.sqrt() / bc1;
-        const WORDS: usize = 256;
-        const SPAN: usize = WORDS * MASK_BITS;
         let n = params.len();
         params
             .par_chunks_mut(SPAN)
@@ -151,24 +142,59 @@ impl Adam {
             .zip(self.m.par_chunks_mut(SPAN).zip(self.v.par_chunks_mut(SPAN)))
             .zip(mask.par_chunks(WORDS))
             .for_each(|(((p, g), (m, v)), words)| {
-                for (w, &bits) in words.iter().enumerate() {
-                    let mut bits = bits;
-                    while bits != 0 {
-                        let i = w * MASK_BITS + bits.trailing_zeros() as usize;
-                        bits &= bits - 1;
-                        if i >= p.len() {
-                            break;
-                        }
-                        let gi = std::mem::take(&mut g[i]);
-                        let mi = beta1 * m[i] + (1.0 - beta1) * gi;
-                        let vi = beta2 * v[i] + (1.0 - beta2) * gi * gi;
-                        m[i] = mi;
-                        v[i] = vi;
-                        p[i] -= step * mi / (vi.sqrt() + eps);
-                    }
-                }
+                for_each_set_bit(words, p.len(), |i| {
+                    let gi = std::mem::take(&mut g[i]);
+                    let mi = beta1 * m[i] + (1.0 - beta1) * gi;
+                    let vi = beta2 * v[i] + (1.0 - beta2) * gi * gi;
+                    m[i] = mi;
+                    v[i] = vi;
+                    p[i] -= step * mi / (vi.sqrt() + eps);
+                });
             });
     }
+}
+
+/// Mask words per parallel work unit of the masked walks.
+const WORDS: usize = 256;
+/// Parameters per parallel work unit of the masked walks.
+const SPAN: usize = WORDS * MASK_BITS;
+
+/// Calls `f(i)` for every set bit `i < len` of `words`, in increasing order.
+#[inline]
+fn for_each_set_bit(words: &[u64], len: usize, mut f: impl FnMut(usize)) {
+    for (w, &bits) in words.iter().enumerate() {
+        let mut bits = bits;
+        while bits != 0 {
+            let i = w * MASK_BITS + bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            if i >= len {
+                return;
+            }
+            f(i);
+        }
+    }
+}
+
+/// Adds `src` into `dst` where `src_mask` is set, zeroing those entries of `src`, and moves
+/// `src_mask` into `dst_mask` (OR, then clear): merges one worker's sparse gradient into
+/// another's, in parameter order and in parallel.
+///
+/// # Panics
+/// If `dst` and `src` differ in length or a mask has fewer than [`mask_words`] words for
+/// them (programming errors, not user input).
+pub fn merge_masked(dst: &mut [f32], dst_mask: &mut [u64], src: &mut [f32], src_mask: &mut [u64]) {
+    let n = dst.len();
+    assert!(src.len() == n && dst_mask.len() >= mask_words(n) && src_mask.len() >= mask_words(n));
+    dst.par_chunks_mut(SPAN)
+        .zip(src.par_chunks_mut(SPAN))
+        .zip(dst_mask.par_chunks_mut(WORDS))
+        .zip(src_mask.par_chunks_mut(WORDS))
+        .for_each(|(((a, b), ma), mb)| {
+            for_each_set_bit(mb, b.len(), |i| a[i] += std::mem::take(&mut b[i]));
+            for (x, y) in ma.iter_mut().zip(mb.iter_mut()) {
+                *x |= std::mem::take(y);
+            }
+        });
 }
 
 #[cfg(test)]
@@ -236,6 +262,30 @@ mod tests {
             );
         }
         assert_eq!(a, b);
+    }
+
+    #[test]
+    fn masked_merge_adds_and_moves_the_mask() {
+        let n = 40_000;
+        let mut dst: Vec<f32> = (0..n).map(|i| (i % 3) as f32).collect();
+        let mut src = vec![0.0f32; n];
+        let idx: Vec<u32> = (0..n as u32).filter(|i| i % 11 == 5).collect();
+        for &i in &idx {
+            src[i as usize] = 0.5;
+        }
+        let (mut dm, mut sm) = (vec![0u64; mask_words(n)], vec![0u64; mask_words(n)]);
+        mark(&mut dm, &[1, 2]);
+        mark(&mut sm, &idx);
+        let want: Vec<f32> = (0..n)
+            .map(|i| (i % 3) as f32 + if i % 11 == 5 { 0.5 } else { 0.0 })
+            .collect();
+        merge_masked(&mut dst, &mut dm, &mut src, &mut sm);
+        assert_eq!(dst, want);
+        assert!(src.iter().all(|&x| x == 0.0) && sm.iter().all(|&w| w == 0));
+        let mut both = vec![0u64; mask_words(n)];
+        mark(&mut both, &[1, 2]);
+        mark(&mut both, &idx);
+        assert_eq!(dm, both);
     }
 
     #[test]

@@ -49,7 +49,7 @@ mod mlp;
 mod registry;
 mod voxel;
 
-pub use adam::{Adam, AdamConfig, MASK_BITS, mark, mask_words};
+pub use adam::{Adam, AdamConfig, MASK_BITS, mark, mask_words, merge_masked};
 pub use encoding::FrequencyEncoding;
 pub use error::FieldError;
 pub use field::{EdgeDensity, Field, FieldCheckpoint};

@@ -322,10 +322,14 @@ fn dilated_masks(scene: &Scene, settings: &BackProjection) -> Vec<Vec<bool>> {
         .collect()
 }
 
-/// How many views see `p` (it projects inside the image), and on how many of them it falls
-/// on a (dilated) edge pixel.
-fn edge_views(scene: &Scene, masks: &[Vec<bool>], p: &Point3<f64>) -> (usize, usize) {
-    let (mut seen, mut hit) = (0usize, 0usize);
+/// Calls `f(view, on_edge)` for every view that sees `p` (it projects inside the image),
+/// with whether it falls on a (dilated) edge pixel there.
+fn for_each_seeing_view(
+    scene: &Scene,
+    masks: &[Vec<bool>],
+    p: &Point3<f64>,
+    mut f: impl FnMut(&nef_data::View, bool),
+) {
     for (view, mask) in scene.views.iter().zip(masks) {
         let Some(uv) = view.camera.project(p) else {
             continue;
@@ -334,11 +338,17 @@ fn edge_views(scene: &Scene, masks: &[Vec<bool>], p: &Point3<f64>) -> (usize, us
         if !(uv.x >= 0.0 && uv.y >= 0.0 && uv.x < f64::from(w) && uv.y < f64::from(h)) {
             continue;
         }
-        seen += 1;
-        if mask[uv.y as usize * w as usize + uv.x as usize] {
-            hit += 1;
-        }
+        f(view, mask[uv.y as usize * w as usize + uv.x as usize]);
     }
+}
+
+/// How many views see `p`, and on how many of them it falls on a (dilated) edge pixel.
+fn edge_views(scene: &Scene, masks: &[Vec<bool>], p: &Point3<f64>) -> (usize, usize) {
+    let (mut seen, mut hit) = (0usize, 0usize);
+    for_each_seeing_view(scene, masks, p, |_, on_edge| {
+        seen += 1;
+        hit += usize::from(on_edge);
+    });
     (seen, hit)
 }
 
@@ -381,20 +391,13 @@ pub fn edge_view_spread(
         .map(|p| {
             let mut m = nalgebra::Matrix3::<f64>::zeros();
             let mut hit = 0usize;
-            for (view, mask) in scene.views.iter().zip(&masks) {
-                let Some(uv) = view.camera.project(p) else {
-                    continue;
-                };
-                let (w, h) = (view.edge.width, view.edge.height);
-                if !(uv.x >= 0.0 && uv.y >= 0.0 && uv.x < f64::from(w) && uv.y < f64::from(h)) {
-                    continue;
-                }
-                if mask[uv.y as usize * w as usize + uv.x as usize] {
+            for_each_seeing_view(scene, &masks, p, |view, on_edge| {
+                if on_edge {
                     let d = (p - view.camera.pose.center()).normalize();
                     m += d * d.transpose();
                     hit += 1;
                 }
-            }
+            });
             if hit == 0 {
                 return ([0.0; 3], 0);
             }

@@ -7,7 +7,8 @@ use std::time::Instant;
 
 use nef_data::Scene;
 use nef_field::{
-    Adam, AdamConfig, Field, FieldCheckpoint, FieldError, MASK_BITS, VoxelField, mark, mask_words,
+    Adam, AdamConfig, Field, FieldCheckpoint, FieldError, VoxelField, mark, mask_words,
+    merge_masked,
 };
 use rand::SeedableRng;
 use rand_pcg::Pcg32;
@@ -723,28 +724,11 @@ pub fn train<F: Trainable>(
             // Touched sets as bit masks, walked in parameter order and in parallel: the
             // grids are far larger than the cache, so scattered index lists would miss it
             // on every entry.
-            const WORDS: usize = 256;
-            const SPAN: usize = WORDS * MASK_BITS;
             for c in rest.iter_mut() {
-                g0.grad
-                    .par_chunks_mut(SPAN)
-                    .zip(c.grad.par_chunks_mut(SPAN))
-                    .zip(g0.mask.par_chunks_mut(WORDS))
-                    .zip(c.mask.par_chunks_mut(WORDS))
-                    .for_each(|(((a, b), ma), mb)| {
-                        for (w, bits) in mb.iter_mut().enumerate() {
-                            let mut x = std::mem::take(bits);
-                            ma[w] |= x;
-                            while x != 0 {
-                                let i = w * MASK_BITS + x.trailing_zeros() as usize;
-                                x &= x - 1;
-                                a[i] += std::mem::take(&mut b[i]);
-                            }
-                        }
-                    });
+                merge_masked(&mut g0.grad, &mut g0.mask, &mut c.grad, &mut c.mask);
             }
             adam.step_masked(field.params_mut(), &mut g0.grad, &g0.mask);
-            g0.mask.par_chunks_mut(WORDS).for_each(|m| m.fill(0));
+            g0.mask.fill(0);
         } else {
             for c in rest.iter_mut() {
                 g0.grad
