@@ -61,6 +61,11 @@ pub struct EvalArgs {
     /// Print one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,
+    /// Also write the NEF protocol's misses as PLY: predicted points farther than 0.02 from
+    /// the GT (`miss` = 0) and GT points farther than that from the prediction (`miss` = 1),
+    /// with their `distance` (world frame).
+    #[arg(long, value_name = "FILE.ply")]
+    pub misses: Option<PathBuf>,
 }
 
 fn parse_frame(s: &str) -> Result<Frame, String> {
@@ -85,12 +90,15 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         ProtocolArg::Strict => Protocols::Strict,
         ProtocolArg::Both => Protocols::Both,
     };
-    let (what, eval) = if let Some(path) = &args.curves {
+    let (what, eval, misses) = if let Some(path) = &args.curves {
         let set = read_curves(path, args.format, args.frame)?;
         tracing::info!(curves = set.len(), "loaded {}", path.display());
         (
             format!("{} ({} curves)", path.display(), set.len()),
             nef_eval::evaluate_curves(&set, &gt, protocols),
+            args.misses
+                .as_ref()
+                .map(|_| nef_eval::nef_misses_of_curves(&set, &gt)),
         )
     } else if let Some(path) = &args.points {
         let cloud = nef_cloud::read_ply(path, args.frame.unwrap_or(Frame::World))?;
@@ -100,15 +108,48 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         (
             format!("{} ({} points)", path.display(), cloud.len()),
             nef_eval::evaluate_points(&cloud.points, &gt, protocols),
+            args.misses
+                .as_ref()
+                .map(|_| nef_eval::nef_misses_of_points(&cloud.points, &gt)),
         )
     } else {
         bail!("give --curves FILE or --points FILE.ply");
     };
+    if let (Some(out), Some(m)) = (&args.misses, &misses) {
+        write_misses(out, m)?;
+        tracing::info!(
+            far_predictions = m.far_predictions.len(),
+            missed_gt = m.missed_gt.len(),
+            "wrote {}",
+            out.display()
+        );
+    }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&eval)?);
     } else {
         print!("{}", table(&what, &gt, &eval));
     }
+    Ok(())
+}
+
+/// Writes the misses as one PLY with `miss` (0: far prediction, 1: missed GT) and `distance`.
+fn write_misses(path: &Path, m: &nef_eval::NefMisses) -> Result<()> {
+    let all = m
+        .far_predictions
+        .iter()
+        .map(|&(p, d)| (p, d, 0.0))
+        .chain(m.missed_gt.iter().map(|&(p, d)| (p, d, 1.0)));
+    let (mut points, mut distance, mut miss) = (Vec::new(), Vec::new(), Vec::new());
+    for (p, d, k) in all {
+        points.push(p);
+        distance.push(d);
+        miss.push(k);
+    }
+    let cloud = nef_cloud::PointCloud::new(points)
+        .with_property("miss", miss)?
+        .with_property("distance", distance)?;
+    nef_cloud::write_ply(path, &cloud, Frame::World, nef_cloud::PlyEncoding::Ascii)
+        .with_context(|| format!("writing the misses to {}", path.display()))?;
     Ok(())
 }
 

@@ -93,6 +93,60 @@ fn perfect_curves_score_perfectly_as_json() {
     );
 }
 
+#[test]
+fn misses_are_written_as_ply() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = gt_scene(d.path());
+    // The GT line's first half, and a stray line 0.5 above it.
+    let curves = d.path().join("c.json");
+    std::fs::write(
+        &curves,
+        r#"{"curves": [{"kind": "line", "control_points": [[0, 0, 0], [0.5, 0, 0]]},
+                       {"kind": "line", "control_points": [[0, 0.5, 0], [0.2, 0.5, 0]]}]}"#,
+    )
+    .unwrap();
+    let out = d.path().join("misses.ply");
+    let o = nef(&[
+        "eval",
+        "--scene",
+        scene.to_str().unwrap(),
+        "--curves",
+        curves.to_str().unwrap(),
+        "--misses",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let cloud = nef_cloud::read_ply(&out, nef_cloud::Frame::World).unwrap();
+    let miss = cloud.property("miss").unwrap();
+    let far = miss.iter().filter(|&&k| k == 0.0).count();
+    let missed = miss.iter().filter(|&&k| k == 1.0).count();
+    // The counts are exactly what precision and recall lose.
+    let n_pred = v["nef"]["n_pred"].as_f64().unwrap();
+    let precision = v["nef"]["precision"].as_f64().unwrap();
+    assert_eq!(far, (n_pred * (1.0 - precision)).round() as usize);
+    assert!(far > 0);
+    let recall = v["nef"]["recall"].as_f64().unwrap();
+    assert_eq!(missed, (101.0 * (1.0 - recall)).round() as usize);
+    assert!(missed > 40, "the line's second half is missed: {missed}");
+    // Missed GT points lie on the uncovered half, far predictions on the stray line.
+    for (p, k) in cloud.points.iter().zip(miss) {
+        if *k == 1.0 {
+            assert!(p.x > 0.5, "{p}");
+        } else {
+            assert!((p.y - 0.5).abs() < 1e-9, "{p}");
+        }
+    }
+    assert!(
+        cloud
+            .property("distance")
+            .unwrap()
+            .iter()
+            .all(|&d| d > 0.02)
+    );
+}
+
 fn expect_error(args: &[&str], needles: &[&str]) {
     let o = nef(args);
     assert!(!o.status.success(), "expected failure for {args:?}");

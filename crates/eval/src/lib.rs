@@ -544,9 +544,63 @@ pub fn evaluate_points(
     Evaluation { nef, strict }
 }
 
+/// Where a prediction fails the NEF protocol: its (averaged) points farther than
+/// [`NEF_THRESHOLD`] from the GT, and the GT points farther than that from it, each with its
+/// distance. These are the points that cost precision and recall.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct NefMisses {
+    /// Predicted points with no GT point within the threshold, and their distances.
+    pub far_predictions: Vec<(Point3<f64>, f64)>,
+    /// GT points with no predicted point within the threshold, and their distances.
+    pub missed_gt: Vec<(Point3<f64>, f64)>,
+}
+
+/// The NEF protocol's misses of already-averaged predicted points.
+pub fn nef_misses(pred: &[Point3<f64>], gt: &[Point3<f64>]) -> NefMisses {
+    let (d_pred, d_gt) = bidirectional_distances(pred, gt);
+    let far = |pts: &[Point3<f64>], d: &[f64]| -> Vec<(Point3<f64>, f64)> {
+        pts.iter()
+            .zip(d)
+            .filter(|(_, d)| **d > NEF_THRESHOLD)
+            .map(|(p, d)| (*p, *d))
+            .collect()
+    };
+    NefMisses {
+        far_predictions: far(pred, &d_pred),
+        missed_gt: far(gt, &d_gt),
+    }
+}
+
+/// The NEF protocol's misses of a curve set (sampled and averaged as the protocol does).
+pub fn nef_misses_of_curves(set: &CurveSet, gt: &GroundTruth) -> NefMisses {
+    nef_misses(&nef_downsample(&sample_curves_nef(set)), &gt.nef)
+}
+
+/// The NEF protocol's misses of a raw point cloud (averaged as the protocol does).
+pub fn nef_misses_of_points(points: &[Point3<f64>], gt: &GroundTruth) -> NefMisses {
+    nef_misses(&nef_downsample(points), &gt.nef)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn misses_name_the_far_points_on_both_sides() {
+        let gt = [p(0.0, 0.0, 0.0), p(1.0, 0.0, 0.0)];
+        let pred = [p(0.0, 0.01, 0.0), p(0.0, 0.5, 0.0)];
+        let m = nef_misses(&pred, &gt);
+        assert_eq!(m.far_predictions.len(), 1);
+        assert_eq!(m.far_predictions[0].0, pred[1]);
+        assert!((m.far_predictions[0].1 - 0.5).abs() < 1e-12);
+        assert_eq!(m.missed_gt.len(), 1);
+        assert_eq!(m.missed_gt[0].0, gt[1]);
+        // Their counts are what precision and recall lose.
+        let metrics = nef_metrics(&pred, &gt);
+        assert_eq!(metrics.precision, 0.5);
+        assert_eq!(metrics.recall, 0.5);
+        assert_eq!(nef_misses(&gt, &gt), NefMisses::default());
+    }
 
     fn p(x: f64, y: f64, z: f64) -> Point3<f64> {
         Point3::new(x, y, z)
