@@ -91,7 +91,8 @@ pub(crate) fn parse(root: &Path, opts: &LoadOptions) -> Result<Parsed, DataError
             Ok(FrameSpec {
                 index,
                 edge_path: edge_dir.join(&name),
-                rgb_path: opts.load_rgb.then(|| root.join(COLOR_DIR).join(&name)),
+                rgb_path: (opts.load_rgb || opts.load_alpha)
+                    .then(|| root.join(COLOR_DIR).join(&name)),
                 pose,
                 camera: CameraSpec::SizedK {
                     k,

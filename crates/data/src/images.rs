@@ -228,6 +228,40 @@ pub fn load_rgb(path: &Path) -> Result<RgbImage, DataError> {
     })
 }
 
+/// An alpha channel counts as a mask only when some pixel is below this.
+const MASK_ALPHA: f32 = 0.5;
+
+/// The alpha channel of a colour image as a coverage map, or `None` when it is opaque
+/// everywhere (no alpha, or nothing transparent: no mask to learn from).
+pub fn alpha_of(img: &RgbImage) -> Option<EdgeMap> {
+    let data: Vec<f32> = img.data.iter().map(|p| p[3]).collect();
+    data.iter().any(|&a| a < MASK_ALPHA).then_some(EdgeMap {
+        width: img.width,
+        height: img.height,
+        data,
+    })
+}
+
+/// Reads only the alpha channel of a colour image (see [`alpha_of`]); `None` when the image
+/// has no alpha channel or is opaque everywhere.
+pub fn load_alpha(path: &Path) -> Result<Option<EdgeMap>, DataError> {
+    let img = decode(path)?;
+    if !img.color().has_alpha() {
+        return Ok(None);
+    }
+    let (width, height) = (img.width(), img.height());
+    let data: Vec<f32> = img
+        .to_rgba32f()
+        .pixels()
+        .map(|p| p.0[3].clamp(0.0, 1.0))
+        .collect();
+    Ok(data.iter().any(|&a| a < MASK_ALPHA).then_some(EdgeMap {
+        width,
+        height,
+        data,
+    }))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -71,7 +71,7 @@ mod tests;
 use std::path::Path;
 
 pub use error::DataError;
-pub use images::{EdgeMap, RgbImage, load_edge_map, load_rgb};
+pub use images::{EdgeMap, RgbImage, alpha_of, load_alpha, load_edge_map, load_rgb};
 pub use scene::{
     EMPTY_EDGE_THRESHOLD, EdgeSource, Layout, LoadOptions, Scene, Split, View, load_scene,
 };

@@ -112,9 +112,8 @@ fn frame_spec(
         }
     };
     let edge_path = image_path(root, &fr.file_path);
-    let rgb_path = opts
-        .load_rgb
-        .then(|| rgb_path_for(root, &edge_path, split_name));
+    let rgb_path =
+        (opts.load_rgb || opts.load_alpha).then(|| rgb_path_for(root, &edge_path, split_name));
     Ok(FrameSpec {
         index,
         edge_path,

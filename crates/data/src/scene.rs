@@ -6,7 +6,7 @@ use nalgebra::{Matrix3, Matrix4};
 use nef_geometry::{Aabb, Camera, Intrinsics, Pose};
 use rayon::prelude::*;
 
-use crate::images::{EdgeMap, RgbImage, load_edge_map, load_rgb};
+use crate::images::{EdgeMap, RgbImage, alpha_of, load_alpha, load_edge_map, load_rgb};
 use crate::json::JsonMatrix;
 use crate::{DataError, emap, nerf};
 
@@ -24,6 +24,10 @@ pub struct View {
     pub edge: EdgeMap,
     /// The colour image at the same resolution, when `LoadOptions::load_rgb` is set.
     pub rgb: Option<RgbImage>,
+    /// The object's coverage in `[0, 1]` (the colour image's alpha) at the same resolution,
+    /// when `LoadOptions::load_alpha` is set, the colour image exists and it has
+    /// transparent pixels.
+    pub alpha: Option<EdgeMap>,
     /// Where the edge map was read from.
     pub edge_path: PathBuf,
 }
@@ -77,6 +81,9 @@ pub struct LoadOptions {
     pub edge_source: EdgeSource,
     /// Also load the colour images.
     pub load_rgb: bool,
+    /// Also read the object masks from the colour images' alpha where those images exist
+    /// (a missing image only means no mask; a corrupt one is an error).
+    pub load_alpha: bool,
     /// Training or validation views.
     pub split: Split,
 }
@@ -279,8 +286,7 @@ fn load_view(
         }
     };
     let rgb = match &f.rgb_path {
-        None => None,
-        Some(p) => {
+        Some(p) if opts.load_rgb => {
             let c = load_rgb(p)?;
             if (c.width, c.height) != (w, h) {
                 return Err(DataError::SizeMismatch {
@@ -295,16 +301,43 @@ fn load_view(
             }
             Some(c)
         }
+        _ => None,
+    };
+    let alpha = match (&rgb, &f.rgb_path) {
+        _ if !opts.load_alpha => None,
+        (Some(c), _) => alpha_of(c),
+        (None, Some(p)) if p.is_file() => {
+            let a = load_alpha(p)?;
+            if let Some(a) = &a
+                && (a.width, a.height) != (w, h)
+            {
+                return Err(DataError::SizeMismatch {
+                    path: p.clone(),
+                    detail: format!(
+                        "colour image is {}x{} but its edge map {} is {w}x{h}",
+                        a.width,
+                        a.height,
+                        f.edge_path.display()
+                    ),
+                });
+            }
+            a
+        }
+        _ => None,
     };
     let empty = edge.is_empty_of_edges(EMPTY_EDGE_THRESHOLD);
     let mut camera = Camera::new(intrinsics, f.pose);
-    let (edge, rgb) = match opts.resolution {
+    let (edge, rgb, alpha) = match opts.resolution {
         Some(res) if res != w => {
             let th = ((f64::from(h) * f64::from(res) / f64::from(w)).round() as u32).max(1);
             camera = camera.scaled(res, th)?;
-            (edge.resized(res, th), rgb.map(|c| c.resized(res, th)))
+            (
+                edge.resized(res, th),
+                rgb.map(|c| c.resized(res, th)),
+                alpha.map(|a| a.resized(res, th)),
+            )
         }
-        _ => (edge, rgb),
+        _ => (edge, rgb, alpha),
     };
     let name = f
         .edge_path
@@ -318,6 +351,7 @@ fn load_view(
             camera,
             edge,
             rgb,
+            alpha,
             edge_path: f.edge_path.clone(),
         },
         empty,

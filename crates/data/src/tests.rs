@@ -642,3 +642,59 @@ fn zero_frames_and_unsupported_model() {
     assert!(matches!(e, DataError::Invalid { .. }), "{e:?}");
     assert_names(&e, "FISHEYE");
 }
+
+#[test]
+fn object_masks_from_alpha() {
+    let opts = LoadOptions {
+        load_alpha: true,
+        ..LoadOptions::default()
+    };
+    // Opaque renders give no mask (nothing to learn the outline from).
+    let d = nerf_scene(true);
+    let s = load_scene(d.path(), &opts).unwrap();
+    assert!(s.views.iter().all(|v| v.alpha.is_none() && v.rgb.is_none()));
+    // A transparent background gives one, at the loaded resolution, without the colours.
+    let half = RgbaImage::from_fn(SIZE, SIZE, |i, _| {
+        Rgba([200, 200, 200, if i < SIZE / 2 { 255 } else { 0 }])
+    });
+    half.save(d.path().join("train_img/1_colors.png")).unwrap();
+    let s = load_scene(d.path(), &opts).unwrap();
+    let a = s.views[1].alpha.as_ref().unwrap();
+    assert_eq!((a.width, a.height), (SIZE, SIZE));
+    assert_eq!(a.get(0, 3), 1.0);
+    assert_eq!(a.get(SIZE - 1, 3), 0.0);
+    assert!(s.views[1].rgb.is_none());
+    assert!(s.views[0].alpha.is_none());
+    let small = load_scene(
+        d.path(),
+        &LoadOptions {
+            resolution: Some(SIZE / 2),
+            ..opts.clone()
+        },
+    )
+    .unwrap();
+    assert_eq!(small.views[1].alpha.as_ref().unwrap().width, SIZE / 2);
+    // With the colours loaded too, the mask comes from the same image.
+    let both = load_scene(
+        d.path(),
+        &LoadOptions {
+            load_rgb: true,
+            ..opts.clone()
+        },
+    )
+    .unwrap();
+    assert_eq!(both.views[1].alpha.as_ref(), Some(a));
+    // A missing render only means no mask; a corrupt one or a wrong size is an error.
+    std::fs::remove_file(d.path().join("train_img/1_colors.png")).unwrap();
+    let s = load_scene(d.path(), &opts).unwrap();
+    assert!(s.views[1].alpha.is_none());
+    std::fs::write(d.path().join("train_img/1_colors.png"), b"not a png").unwrap();
+    let e = load_scene(d.path(), &opts).unwrap_err();
+    assert_names(&e, "1_colors.png");
+    RgbaImage::from_fn(8, 8, |_, _| Rgba([0, 0, 0, 0]))
+        .save(d.path().join("train_img/1_colors.png"))
+        .unwrap();
+    let e = load_scene(d.path(), &opts).unwrap_err();
+    assert!(matches!(e, DataError::SizeMismatch { .. }), "{e:?}");
+    assert_names(&e, "1_colors.png");
+}

@@ -51,6 +51,7 @@ pub fn wire_cube_scene(n_views: usize, size: u32) -> Result<Scene, RenderError> 
             camera: *cam,
             edge: EdgeMap::new(size, size, data)?,
             rgb: None,
+            alpha: None,
             edge_path: format!("{i}.png").into(),
         });
     }
