@@ -53,7 +53,7 @@ pub use error::RenderError;
 pub use rays::{RayPool, TrainRay, segment_of};
 pub use sampler::{
     BackProjection, OccupancyGrid, OccupancySampler, RaySegment, Sampler, StratifiedSampler,
-    edge_view_fractions, edge_view_spread,
+    edge_outline_hits, edge_view_fractions, edge_view_spread,
 };
 pub use train::{
     LossRecord, LrSchedule, Progress, SamplerConfig, TrainConfig, TrainReport, Trainable,

@@ -259,8 +259,13 @@ impl OccupancyGrid {
 }
 
 fn dilate(data: &[f32], w: u32, h: u32, s: &BackProjection) -> Vec<bool> {
-    let (w, h, r) = (w as i64, h as i64, i64::from(s.dilate_px));
-    let edge: Vec<bool> = data.iter().map(|&v| v > s.edge_threshold).collect();
+    dilate_above(data, w, h, s.edge_threshold, s.dilate_px)
+}
+
+/// The pixels above `threshold`, dilated by a square max filter of radius `radius`.
+fn dilate_above(data: &[f32], w: u32, h: u32, threshold: f32, radius: u32) -> Vec<bool> {
+    let (w, h, r) = (w as i64, h as i64, i64::from(radius));
+    let edge: Vec<bool> = data.iter().map(|&v| v > threshold).collect();
     let mut out = vec![false; edge.len()];
     for y in 0..h {
         for x in 0..w {
@@ -322,15 +327,15 @@ fn dilated_masks(scene: &Scene, settings: &BackProjection) -> Vec<Vec<bool>> {
         .collect()
 }
 
-/// Calls `f(view, on_edge)` for every view that sees `p` (it projects inside the image),
+/// Calls `f(index, view, on_edge)` for every view that sees `p` (it projects inside the image),
 /// with whether it falls on a (dilated) edge pixel there.
 fn for_each_seeing_view(
     scene: &Scene,
     masks: &[Vec<bool>],
     p: &Point3<f64>,
-    mut f: impl FnMut(&nef_data::View, bool),
+    mut f: impl FnMut(usize, &nef_data::View, bool),
 ) {
-    for (view, mask) in scene.views.iter().zip(masks) {
+    for (index, (view, mask)) in scene.views.iter().zip(masks).enumerate() {
         let Some(uv) = view.camera.project(p) else {
             continue;
         };
@@ -338,14 +343,18 @@ fn for_each_seeing_view(
         if !(uv.x >= 0.0 && uv.y >= 0.0 && uv.x < f64::from(w) && uv.y < f64::from(h)) {
             continue;
         }
-        f(view, mask[uv.y as usize * w as usize + uv.x as usize]);
+        f(
+            index,
+            view,
+            mask[uv.y as usize * w as usize + uv.x as usize],
+        );
     }
 }
 
 /// How many views see `p`, and on how many of them it falls on a (dilated) edge pixel.
 fn edge_views(scene: &Scene, masks: &[Vec<bool>], p: &Point3<f64>) -> (usize, usize) {
     let (mut seen, mut hit) = (0usize, 0usize);
-    for_each_seeing_view(scene, masks, p, |_, on_edge| {
+    for_each_seeing_view(scene, masks, p, |_, _, on_edge| {
         seen += 1;
         hit += usize::from(on_edge);
     });
@@ -375,6 +384,56 @@ pub fn edge_view_fractions(
         .collect()
 }
 
+/// Pixels within `radius` of the outline of a mask (alpha above 0.5 inside).
+fn outline_band(alpha: &[f32], w: u32, h: u32, radius: u32) -> Vec<bool> {
+    let inside = dilate_above(alpha, w, h, 0.5, radius);
+    let inverted: Vec<f32> = alpha.iter().map(|&a| 1.0 - a).collect();
+    let outside = dilate_above(&inverted, w, h, 0.5, radius);
+    inside.iter().zip(&outside).map(|(&a, &b)| a && b).collect()
+}
+
+/// For each point: how many views see it (it projects inside the image), in how many it
+/// falls on a (dilated) edge pixel away from the object's outline, and in how many on one
+/// within `band_px` of the outline (the outline is that of the view's mask, `View::alpha`;
+/// views without a mask count every hit as away from it). A sharp edge is an edge inside the
+/// outline in many views; a curved face's silhouette is one only on the outline.
+pub fn edge_outline_hits(
+    scene: &Scene,
+    points: &[Point3<f64>],
+    settings: &BackProjection,
+    band_px: u32,
+) -> Vec<[usize; 3]> {
+    let masks = dilated_masks(scene, settings);
+    let bands: Vec<Option<Vec<bool>>> = scene
+        .views
+        .par_iter()
+        .map(|v| {
+            v.alpha
+                .as_ref()
+                .map(|a| outline_band(&a.data, a.width, a.height, band_px))
+        })
+        .collect();
+    points
+        .par_iter()
+        .map(|p| {
+            let mut out = [0usize; 3];
+            for_each_seeing_view(scene, &masks, p, |index, view, on_edge| {
+                out[0] += 1;
+                if !on_edge {
+                    return;
+                }
+                let on_outline = bands[index].as_ref().is_some_and(|b| {
+                    view.camera.project(p).is_some_and(|uv| {
+                        b[uv.y as usize * view.edge.width as usize + uv.x as usize]
+                    })
+                });
+                out[if on_outline { 2 } else { 1 }] += 1;
+            });
+            out
+        })
+        .collect()
+}
+
 /// For each point: the eigenvalues (ascending) of the mean outer product `d d^T` of the unit
 /// view directions `d` of the views in which it projects onto a (dilated) edge pixel, and
 /// how many such views there are. A sharp edge is an edge from a broad set of directions;
@@ -391,7 +450,7 @@ pub fn edge_view_spread(
         .map(|p| {
             let mut m = nalgebra::Matrix3::<f64>::zeros();
             let mut hit = 0usize;
-            for_each_seeing_view(scene, &masks, p, |view, on_edge| {
+            for_each_seeing_view(scene, &masks, p, |_, view, on_edge| {
                 if on_edge {
                     let d = (p - view.camera.pose.center()).normalize();
                     m += d * d.transpose();
@@ -413,6 +472,76 @@ pub fn edge_view_spread(
 mod tests {
     use super::*;
     use crate::synthetic::{wire_cube_points, wire_cube_scene};
+
+    /// Every pixel a dense sample of the solid cube `[0.25, 0.75]^3` projects to.
+    fn solid_cube_mask(cam: &nef_geometry::Camera) -> nef_data::EdgeMap {
+        let (w, h) = (cam.width(), cam.height());
+        let mut data = vec![0.0f32; (w * h) as usize];
+        let n = 60;
+        for a in 0..=n {
+            for b in 0..=n {
+                for c in 0..=n {
+                    let f = |k: i32| 0.25 + 0.5 * f64::from(k) / f64::from(n);
+                    let p = Point3::new(f(a), f(b), f(c));
+                    if let Some(uv) = cam.project(&p)
+                        && uv.x >= 0.0
+                        && uv.y >= 0.0
+                        && uv.x < f64::from(w)
+                        && uv.y < f64::from(h)
+                    {
+                        data[uv.y as usize * w as usize + uv.x as usize] = 1.0;
+                    }
+                }
+            }
+        }
+        nef_data::EdgeMap::new(w, h, data).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    #[test]
+    fn outline_hits_tell_silhouettes_from_edges() {
+        let mut scene = wire_cube_scene(40, 200).unwrap_or_else(|e| panic!("{e}"));
+        let settings = BackProjection {
+            resolution: 1,
+            edge_threshold: 0.3,
+            dilate_px: 1,
+            min_view_fraction: 0.0,
+        };
+        let on: Vec<Point3<f64>> = wire_cube_points().into_iter().step_by(61).collect();
+        // Without masks every hit counts as inside the outline.
+        for [seen, inner, outline] in edge_outline_hits(&scene, &on, &settings, 2) {
+            assert_eq!(outline, 0);
+            assert!(inner > seen / 2, "{inner} of {seen}");
+        }
+        for v in &mut scene.views {
+            v.alpha = Some(solid_cube_mask(&v.camera));
+        }
+        // A cube edge lies inside the outline in a good share of the views (it is on the
+        // outline where one of its faces is hidden); only near the corners less often.
+        let hits = edge_outline_hits(&scene, &on, &settings, 2);
+        let inside = hits
+            .iter()
+            .filter(|[seen, inner, _]| inner * 4 >= *seen)
+            .count();
+        assert!(
+            inside * 10 >= hits.len() * 9,
+            "{inside} of {}: {hits:?}",
+            hits.len()
+        );
+        assert!(
+            hits.iter().all(|[seen, inner, _]| inner * 10 >= *seen),
+            "{hits:?}"
+        );
+        // Edge maps that are the outline itself, as a curved face's silhouette is: every hit
+        // is on the outline.
+        for v in &mut scene.views {
+            let a = v.alpha.as_ref().unwrap_or_else(|| panic!());
+            let band = outline_band(&a.data, a.width, a.height, 1);
+            v.edge.data = band.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
+        }
+        let hits = edge_outline_hits(&scene, &on, &settings, 2);
+        assert!(hits.iter().any(|h| h[2] > 0));
+        assert!(hits.iter().all(|h| h[1] == 0), "{hits:?}");
+    }
 
     #[test]
     fn silhouette_like_hits_have_a_flat_spread_and_edges_a_broad_one() {
