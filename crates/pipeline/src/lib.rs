@@ -146,6 +146,11 @@ impl Default for ReconstructConfig {
 /// the views in which a point falls on an edge pixel has one eigenvalue near 0 and two large
 /// ones. A point goes when its smallest eigenvalue is below `min_spread` and the middle one
 /// above it (a small cluster of directions, e.g. an edge seen from few views, stays).
+///
+/// Where the views have object masks (`View::alpha`), a second test: a silhouette lies on the
+/// object's outline in the image, a sharp edge also inside it. A point goes when fewer than
+/// `min_inner_fraction` of the views that see it show an edge pixel there away from the
+/// outline (farther than `outline_band_px`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SilhouetteFilter {
     /// Eigenvalue threshold (uniform directions give 1/3 each).
@@ -154,16 +159,27 @@ pub struct SilhouetteFilter {
     pub edge_threshold: f32,
     /// Dilation of the edge maps (pixels).
     pub dilate_px: u32,
+    /// Share of the seeing views that must show the point as an edge inside the outline
+    /// (0 turns the outline test off).
+    pub min_inner_fraction: f64,
+    /// Edge pixels this close to the mask's outline (pixels) count as on it.
+    pub outline_band_px: u32,
 }
 
 impl Default for SilhouetteFilter {
-    /// Measured on ABC 00000006 (drops 3 of its 5163 points within 0.01 of the GT) and the
-    /// synthetic cylinder (drops 5368 of its 6905 points farther than that).
+    /// The spread test, measured on ABC 00000006 (drops 3 of its 5163 points within 0.01 of
+    /// the GT) and the synthetic cylinder (drops 5368 of its 6905 points farther than that).
+    /// The outline test at 0.06 (3 of 50 views): on the 26 synthetic objects' points it
+    /// raised the mean NEF F of the fitted curves from 0.889 to 0.907 (cylinder 0.73 -> 0.91,
+    /// frustum 0.74 -> 0.88), with the line-only mean 0.9996 -> 0.9985; 0.1 raised the mean
+    /// to 0.914 but cost the line-only objects up to 4 % (pyramid) and 00000006 2.8 %.
     fn default() -> Self {
         Self {
             min_spread: 0.1,
             edge_threshold: 0.3,
             dilate_px: 1,
+            min_inner_fraction: 0.06,
+            outline_band_px: 2,
         }
     }
 }
@@ -282,6 +298,7 @@ pub fn reconstruct(
         scene_dir,
         &LoadOptions {
             resolution: cfg.resolution,
+            load_alpha: cfg.silhouette_filter.is_some(),
             ..LoadOptions::default()
         },
     )?;
@@ -337,10 +354,23 @@ pub fn reconstruct(
                 dilate_px: f.dilate_px,
                 min_view_fraction: 0.0,
             };
-            let spread = nef_render::edge_view_spread(&scene, &extraction.cloud.points, &settings);
+            let points = &extraction.cloud.points;
+            let spread = nef_render::edge_view_spread(&scene, points, &settings);
+            let masked = scene.views.iter().any(|v| v.alpha.is_some());
+            let outline = (masked && f.min_inner_fraction > 0.0).then(|| {
+                nef_render::edge_outline_hits(&scene, points, &settings, f.outline_band_px)
+            });
             let keep: Vec<bool> = spread
                 .iter()
-                .map(|(e, _)| !(e[0] < f.min_spread && e[1] > f.min_spread))
+                .enumerate()
+                .map(|(i, (e, _))| {
+                    let flat = e[0] < f.min_spread && e[1] > f.min_spread;
+                    let outline_only = outline.as_ref().is_some_and(|o| {
+                        let [seen, inner, _] = o[i];
+                        (inner as f64) < f.min_inner_fraction * seen as f64
+                    });
+                    !(flat || outline_only)
+                })
                 .collect();
             extraction.cloud.retain_mask(&keep)
         }
