@@ -234,12 +234,11 @@ const MASK_ALPHA: f32 = 0.5;
 /// The alpha channel of a colour image as a coverage map, or `None` when it is opaque
 /// everywhere (no alpha, or nothing transparent: no mask to learn from).
 pub fn alpha_of(img: &RgbImage) -> Option<EdgeMap> {
-    let data: Vec<f32> = img.data.iter().map(|p| p[3]).collect();
-    data.iter().any(|&a| a < MASK_ALPHA).then_some(EdgeMap {
-        width: img.width,
-        height: img.height,
-        data,
-    })
+    mask_of(
+        img.width,
+        img.height,
+        img.data.iter().map(|p| p[3]).collect(),
+    )
 }
 
 /// Reads only the alpha channel of a colour image (see [`alpha_of`]); `None` when the image
@@ -249,17 +248,21 @@ pub fn load_alpha(path: &Path) -> Result<Option<EdgeMap>, DataError> {
     if !img.color().has_alpha() {
         return Ok(None);
     }
-    let (width, height) = (img.width(), img.height());
-    let data: Vec<f32> = img
+    let data = img
         .to_rgba32f()
         .pixels()
         .map(|p| p.0[3].clamp(0.0, 1.0))
         .collect();
-    Ok(data.iter().any(|&a| a < MASK_ALPHA).then_some(EdgeMap {
+    Ok(mask_of(img.width(), img.height(), data))
+}
+
+/// An alpha channel as a mask, unless nothing in it is transparent.
+fn mask_of(width: u32, height: u32, data: Vec<f32>) -> Option<EdgeMap> {
+    data.iter().any(|&a| a < MASK_ALPHA).then_some(EdgeMap {
         width,
         height,
         data,
-    }))
+    })
 }
 
 #[cfg(test)]

@@ -285,20 +285,24 @@ fn load_view(
             Intrinsics::from_opencv_matrix(&k, w, h).map_err(bad_k)?
         }
     };
+    // The colour image (and so its alpha) must match its edge map.
+    let check_size = |p: &Path, cw: u32, ch: u32| {
+        if (cw, ch) == (w, h) {
+            Ok(())
+        } else {
+            Err(DataError::SizeMismatch {
+                path: p.to_path_buf(),
+                detail: format!(
+                    "colour image is {cw}x{ch} but its edge map {} is {w}x{h}",
+                    f.edge_path.display()
+                ),
+            })
+        }
+    };
     let rgb = match &f.rgb_path {
         Some(p) if opts.load_rgb => {
             let c = load_rgb(p)?;
-            if (c.width, c.height) != (w, h) {
-                return Err(DataError::SizeMismatch {
-                    path: p.clone(),
-                    detail: format!(
-                        "colour image is {}x{} but its edge map {} is {w}x{h}",
-                        c.width,
-                        c.height,
-                        f.edge_path.display()
-                    ),
-                });
-            }
+            check_size(p, c.width, c.height)?;
             Some(c)
         }
         _ => None,
@@ -308,18 +312,8 @@ fn load_view(
         (Some(c), _) => alpha_of(c),
         (None, Some(p)) if p.is_file() => {
             let a = load_alpha(p)?;
-            if let Some(a) = &a
-                && (a.width, a.height) != (w, h)
-            {
-                return Err(DataError::SizeMismatch {
-                    path: p.clone(),
-                    detail: format!(
-                        "colour image is {}x{} but its edge map {} is {w}x{h}",
-                        a.width,
-                        a.height,
-                        f.edge_path.display()
-                    ),
-                });
+            if let Some(a) = &a {
+                check_size(p, a.width, a.height)?;
             }
             a
         }

@@ -298,7 +298,9 @@ pub fn reconstruct(
         scene_dir,
         &LoadOptions {
             resolution: cfg.resolution,
-            load_alpha: cfg.silhouette_filter.is_some(),
+            load_alpha: cfg
+                .silhouette_filter
+                .is_some_and(|f| f.min_inner_fraction > 0.0),
             ..LoadOptions::default()
         },
     )?;
@@ -354,21 +356,17 @@ pub fn reconstruct(
                 dilate_px: f.dilate_px,
                 min_view_fraction: 0.0,
             };
-            let points = &extraction.cloud.points;
-            let spread = nef_render::edge_view_spread(&scene, points, &settings);
             let masked = scene.views.iter().any(|v| v.alpha.is_some());
-            let outline = (masked && f.min_inner_fraction > 0.0).then(|| {
-                nef_render::edge_outline_hits(&scene, points, &settings, f.outline_band_px)
-            });
-            let keep: Vec<bool> = spread
+            let outline = masked && f.min_inner_fraction > 0.0;
+            let band = if outline { f.outline_band_px } else { 0 };
+            let stats =
+                nef_render::edge_view_stats(&scene, &extraction.cloud.points, &settings, band);
+            let keep: Vec<bool> = stats
                 .iter()
-                .enumerate()
-                .map(|(i, (e, _))| {
-                    let flat = e[0] < f.min_spread && e[1] > f.min_spread;
-                    let outline_only = outline.as_ref().is_some_and(|o| {
-                        let [seen, inner, _] = o[i];
-                        (inner as f64) < f.min_inner_fraction * seen as f64
-                    });
+                .map(|s| {
+                    let flat = s.spread[0] < f.min_spread && s.spread[1] > f.min_spread;
+                    let outline_only =
+                        outline && (s.inner_hits as f64) < f.min_inner_fraction * s.seen as f64;
                     !(flat || outline_only)
                 })
                 .collect();

@@ -52,8 +52,8 @@ mod view;
 pub use error::RenderError;
 pub use rays::{RayPool, TrainRay, segment_of};
 pub use sampler::{
-    BackProjection, OccupancyGrid, OccupancySampler, RaySegment, Sampler, StratifiedSampler,
-    edge_outline_hits, edge_view_fractions, edge_view_spread,
+    BackProjection, EdgeViewStats, OccupancyGrid, OccupancySampler, RaySegment, Sampler,
+    StratifiedSampler, edge_outline_hits, edge_view_fractions, edge_view_spread, edge_view_stats,
 };
 pub use train::{
     LossRecord, LrSchedule, Progress, SamplerConfig, TrainConfig, TrainReport, Trainable,

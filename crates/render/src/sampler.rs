@@ -327,13 +327,13 @@ fn dilated_masks(scene: &Scene, settings: &BackProjection) -> Vec<Vec<bool>> {
         .collect()
 }
 
-/// Calls `f(index, view, on_edge)` for every view that sees `p` (it projects inside the image),
-/// with whether it falls on a (dilated) edge pixel there.
+/// Calls `f(index, view, pixel, on_edge)` for every view that sees `p` (it projects inside
+/// the image), with its row-major pixel there and whether that is a (dilated) edge pixel.
 fn for_each_seeing_view(
     scene: &Scene,
     masks: &[Vec<bool>],
     p: &Point3<f64>,
-    mut f: impl FnMut(usize, &nef_data::View, bool),
+    mut f: impl FnMut(usize, &nef_data::View, usize, bool),
 ) {
     for (index, (view, mask)) in scene.views.iter().zip(masks).enumerate() {
         let Some(uv) = view.camera.project(p) else {
@@ -343,18 +343,15 @@ fn for_each_seeing_view(
         if !(uv.x >= 0.0 && uv.y >= 0.0 && uv.x < f64::from(w) && uv.y < f64::from(h)) {
             continue;
         }
-        f(
-            index,
-            view,
-            mask[uv.y as usize * w as usize + uv.x as usize],
-        );
+        let pixel = uv.y as usize * w as usize + uv.x as usize;
+        f(index, view, pixel, mask[pixel]);
     }
 }
 
 /// How many views see `p`, and on how many of them it falls on a (dilated) edge pixel.
 fn edge_views(scene: &Scene, masks: &[Vec<bool>], p: &Point3<f64>) -> (usize, usize) {
     let (mut seen, mut hit) = (0usize, 0usize);
-    for_each_seeing_view(scene, masks, p, |_, _, on_edge| {
+    for_each_seeing_view(scene, masks, p, |_, _, _, on_edge| {
         seen += 1;
         hit += usize::from(on_edge);
     });
@@ -392,17 +389,37 @@ fn outline_band(alpha: &[f32], w: u32, h: u32, radius: u32) -> Vec<bool> {
     inside.iter().zip(&outside).map(|(&a, &b)| a && b).collect()
 }
 
-/// For each point: how many views see it (it projects inside the image), in how many it
-/// falls on a (dilated) edge pixel away from the object's outline, and in how many on one
-/// within `band_px` of the outline (the outline is that of the view's mask, `View::alpha`;
-/// views without a mask count every hit as away from it). A sharp edge is an edge inside the
-/// outline in many views; a curved face's silhouette is one only on the outline.
-pub fn edge_outline_hits(
+/// What the edge maps say of one point, over the views that see it.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct EdgeViewStats {
+    /// Views that see the point (it projects inside the image).
+    pub seen: usize,
+    /// Views in which it falls on a (dilated) edge pixel away from the object's outline
+    /// (every hit, in views without a mask).
+    pub inner_hits: usize,
+    /// Views in which it falls on one within the outline band of the view's mask.
+    pub outline_hits: usize,
+    /// Eigenvalues (ascending) of the mean `d d^T` of the unit view directions `d` of all
+    /// hits; zero without hits.
+    pub spread: [f64; 3],
+}
+
+impl EdgeViewStats {
+    /// Views in which the point falls on an edge pixel.
+    pub fn hits(&self) -> usize {
+        self.inner_hits + self.outline_hits
+    }
+}
+
+/// The [`EdgeViewStats`] of each point, in one walk over the views: edge pixels are those above
+/// `settings.edge_threshold`, dilated by `settings.dilate_px`; the outline band is `band_px`
+/// wide on each side of a view's mask (`View::alpha`) outline (0: no band, every hit inner).
+pub fn edge_view_stats(
     scene: &Scene,
     points: &[Point3<f64>],
     settings: &BackProjection,
     band_px: u32,
-) -> Vec<[usize; 3]> {
+) -> Vec<EdgeViewStats> {
     let masks = dilated_masks(scene, settings);
     let bands: Vec<Option<Vec<bool>>> = scene
         .views
@@ -410,61 +427,68 @@ pub fn edge_outline_hits(
         .map(|v| {
             v.alpha
                 .as_ref()
+                .filter(|_| band_px > 0)
                 .map(|a| outline_band(&a.data, a.width, a.height, band_px))
         })
         .collect();
     points
         .par_iter()
         .map(|p| {
-            let mut out = [0usize; 3];
-            for_each_seeing_view(scene, &masks, p, |index, view, on_edge| {
-                out[0] += 1;
+            let mut stats = EdgeViewStats::default();
+            let mut m = nalgebra::Matrix3::<f64>::zeros();
+            for_each_seeing_view(scene, &masks, p, |index, view, pixel, on_edge| {
+                stats.seen += 1;
                 if !on_edge {
                     return;
                 }
-                let on_outline = bands[index].as_ref().is_some_and(|b| {
-                    view.camera.project(p).is_some_and(|uv| {
-                        b[uv.y as usize * view.edge.width as usize + uv.x as usize]
-                    })
-                });
-                out[if on_outline { 2 } else { 1 }] += 1;
+                let d = (p - view.camera.pose.center()).normalize();
+                m += d * d.transpose();
+                if bands[index].as_ref().is_some_and(|b| b[pixel]) {
+                    stats.outline_hits += 1;
+                } else {
+                    stats.inner_hits += 1;
+                }
             });
-            out
+            let hits = stats.hits();
+            if hits > 0 {
+                let e = (m / hits as f64).symmetric_eigenvalues();
+                stats.spread = [e[0], e[1], e[2]];
+                stats.spread.sort_by(f64::total_cmp);
+            }
+            stats
         })
+        .collect()
+}
+
+/// For each point: how many views see it, in how many it falls on a (dilated) edge pixel
+/// away from the object's outline, and in how many on one within `band_px` of the outline
+/// (see [`edge_view_stats`]). A sharp edge is an edge inside the outline in many views; a
+/// curved face's silhouette is one only on the outline.
+pub fn edge_outline_hits(
+    scene: &Scene,
+    points: &[Point3<f64>],
+    settings: &BackProjection,
+    band_px: u32,
+) -> Vec<[usize; 3]> {
+    edge_view_stats(scene, points, settings, band_px)
+        .into_iter()
+        .map(|s| [s.seen, s.inner_hits, s.outline_hits])
         .collect()
 }
 
 /// For each point: the eigenvalues (ascending) of the mean outer product `d d^T` of the unit
 /// view directions `d` of the views in which it projects onto a (dilated) edge pixel, and
-/// how many such views there are. A sharp edge is an edge from a broad set of directions;
-/// a silhouette on a curved face only from directions perpendicular to the face normal (a
-/// great circle: one eigenvalue near 0, the other two large).
+/// how many such views there are (see [`edge_view_stats`]). A sharp edge is an edge from a
+/// broad set of directions; a silhouette on a curved face only from directions perpendicular
+/// to the face normal (a great circle: one eigenvalue near 0, the other two large).
 pub fn edge_view_spread(
     scene: &Scene,
     points: &[Point3<f64>],
     settings: &BackProjection,
 ) -> Vec<([f64; 3], usize)> {
-    let masks = dilated_masks(scene, settings);
-    points
-        .par_iter()
-        .map(|p| {
-            let mut m = nalgebra::Matrix3::<f64>::zeros();
-            let mut hit = 0usize;
-            for_each_seeing_view(scene, &masks, p, |_, view, on_edge| {
-                if on_edge {
-                    let d = (p - view.camera.pose.center()).normalize();
-                    m += d * d.transpose();
-                    hit += 1;
-                }
-            });
-            if hit == 0 {
-                return ([0.0; 3], 0);
-            }
-            let e = (m / hit as f64).symmetric_eigenvalues();
-            let mut v = [e[0], e[1], e[2]];
-            v.sort_by(f64::total_cmp);
-            (v, hit)
-        })
+    edge_view_stats(scene, points, settings, 0)
+        .into_iter()
+        .map(|s| (s.spread, s.hits()))
         .collect()
 }
 
