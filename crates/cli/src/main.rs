@@ -83,6 +83,30 @@ fn main() -> ExitCode {
     }
 }
 
+/// Where the training edge maps come from (`--edges`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+enum EdgesArg {
+    /// Detect them on the renders when the scene's colour images have a transparent
+    /// background (renders of an isolated object, as in ABC-NEF); otherwise read the maps.
+    #[default]
+    Auto,
+    /// Read the scene's edge-map files (PiDiNet's in ABC-NEF).
+    Files,
+    /// Always detect them on the colour images.
+    Detect,
+}
+
+impl EdgesArg {
+    fn maps(self) -> nef_data::EdgeMaps {
+        use nef_data::{EdgeDetector, EdgeMaps};
+        match self {
+            EdgesArg::Auto => EdgeMaps::Auto(EdgeDetector::default()),
+            EdgesArg::Files => EdgeMaps::Files,
+            EdgesArg::Detect => EdgeMaps::Detect(EdgeDetector::default()),
+        }
+    }
+}
+
 /// The default ground-truth folder of a scene.
 fn default_gt_dir(scene: &std::path::Path) -> PathBuf {
     scene.join("gt")

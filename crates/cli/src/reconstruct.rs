@@ -25,6 +25,9 @@ pub struct ReconstructArgs {
     /// Width the edge maps are resized to for training.
     #[arg(long, default_value_t = 400)]
     pub resolution: u32,
+    /// Where the edge maps come from.
+    #[arg(long, value_enum, default_value_t = crate::EdgesArg::Auto)]
+    pub edges: crate::EdgesArg,
     /// Seed of every random choice.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -53,6 +56,7 @@ fn config(args: &ReconstructArgs) -> Result<ReconstructConfig> {
     }
     let mut cfg = ReconstructConfig {
         resolution: Some(args.resolution),
+        edges: args.edges.maps(),
         gt_dir: args.gt.clone(),
         evaluate: !args.no_eval,
         ..ReconstructConfig::default()
@@ -130,8 +134,18 @@ pub fn summary(r: &ReconstructReport) -> String {
     let t = &r.seconds;
     let _ = writeln!(
         s,
-        "{} curves ({} lines, {} cubics, {} polylines, {} junctions) from {} points, {} views",
-        c.curves, c.lines, c.cubics, c.polylines, c.junctions, c.points, c.views
+        "{} curves ({} lines, {} cubics, {} polylines, {} junctions) from {} points, {} views ({})",
+        c.curves,
+        c.lines,
+        c.cubics,
+        c.polylines,
+        c.junctions,
+        c.points,
+        c.views,
+        match r.edge_maps {
+            nef_data::EdgeOrigin::Files => "the scene's edge maps",
+            nef_data::EdgeOrigin::Detected => "edges detected on the renders",
+        }
     );
     let _ = writeln!(
         s,

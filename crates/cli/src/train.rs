@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
-use nef_data::{LoadOptions, Scene, Split, load_scene};
+use nef_data::{EdgeDetector, EdgeMaps, EdgeOrigin, LoadOptions, Scene, Split, load_scene};
 use nef_field::{HashGridConfig, HashGridField, NefMlp, NefMlpConfig};
 use nef_render::{
     Progress, SamplerConfig, TrainConfig, TrainReport, Trainable, build_sampler,
@@ -43,6 +43,9 @@ pub struct TrainArgs {
     /// Width the edge maps are resized to.
     #[arg(long, default_value_t = 400)]
     pub resolution: u32,
+    /// Where the edge maps come from.
+    #[arg(long, value_enum, default_value_t = crate::EdgesArg::Auto)]
+    pub edges: crate::EdgesArg,
     /// Seed of every random choice.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -65,6 +68,7 @@ pub fn run(args: &TrainArgs, quiet: bool) -> Result<()> {
     }
     let opts = LoadOptions {
         resolution: Some(args.resolution),
+        edges: args.edges.maps(),
         ..LoadOptions::default()
     };
     let scene = load_scene(&args.scene, &opts)
@@ -183,6 +187,11 @@ fn render_validation<F: Trainable>(
         &LoadOptions {
             resolution: scene.views.first().map(|v| v.edge.width),
             split: Split::Val,
+            // The target shown is made the way the training maps were.
+            edges: match scene.edge_origin {
+                EdgeOrigin::Files => EdgeMaps::Files,
+                EdgeOrigin::Detected => EdgeMaps::Detect(EdgeDetector::default()),
+            },
             ..LoadOptions::default()
         },
     )

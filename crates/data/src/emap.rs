@@ -9,7 +9,8 @@ use serde::Deserialize;
 use crate::DataError;
 use crate::json::{JsonMatrix, read_json, to_matrix, to_matrix3_or_4};
 use crate::scene::{
-    CameraSpec, FrameSpec, LoadOptions, Parsed, Split, check_near_far, file_name_of, parse_aabb,
+    CameraSpec, EdgeMaps, FrameSpec, LoadOptions, Parsed, Split, check_near_far, file_name_of,
+    parse_aabb,
 };
 
 pub(crate) const META_JSON: &str = "meta_data.json";
@@ -55,7 +56,7 @@ pub(crate) fn parse(root: &Path, opts: &LoadOptions) -> Result<Parsed, DataError
         });
     }
     let edge_dir = root.join(opts.edge_source.folder());
-    if !edge_dir.is_dir() {
+    if !edge_dir.is_dir() && opts.edges == EdgeMaps::Files {
         return Err(DataError::MissingFolder { path: edge_dir });
     }
     let frames = meta
@@ -91,8 +92,7 @@ pub(crate) fn parse(root: &Path, opts: &LoadOptions) -> Result<Parsed, DataError
             Ok(FrameSpec {
                 index,
                 edge_path: edge_dir.join(&name),
-                rgb_path: (opts.load_rgb || opts.load_alpha)
-                    .then(|| root.join(COLOR_DIR).join(&name)),
+                rgb_path: Some(root.join(COLOR_DIR).join(&name)),
                 pose,
                 camera: CameraSpec::SizedK {
                     k,

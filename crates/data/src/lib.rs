@@ -57,6 +57,7 @@
 //! # }
 //! ```
 
+mod detect;
 mod emap;
 mod error;
 pub mod gt;
@@ -70,10 +71,12 @@ mod tests;
 
 use std::path::Path;
 
+pub use detect::{EdgeDetector, detect_edges, finish_response, gradient_response, smoothstep};
 pub use error::DataError;
 pub use images::{EdgeMap, RgbImage, alpha_of, load_alpha, load_edge_map, load_rgb};
 pub use scene::{
-    EMPTY_EDGE_THRESHOLD, EdgeSource, Layout, LoadOptions, Scene, Split, View, load_scene,
+    EMPTY_EDGE_THRESHOLD, EdgeMaps, EdgeOrigin, EdgeSource, Layout, LoadOptions, Scene, Split,
+    View, load_scene,
 };
 
 /// `Ok` when `path` is a file; otherwise [`DataError::MissingFolder`] naming its folder when

@@ -46,7 +46,7 @@ pub(crate) fn parse(root: &Path, opts: &LoadOptions) -> Result<Parsed, DataError
         .frames
         .iter()
         .enumerate()
-        .map(|(index, fr)| frame_spec(root, &json_path, split_name, &t, index, fr, opts))
+        .map(|(index, fr)| frame_spec(root, &json_path, split_name, &t, index, fr))
         .collect::<Result<Vec<_>, _>>()?;
     let bounds = match &t.aabb {
         Some(a) => parse_aabb(a, "aabb", &json_path)?,
@@ -74,7 +74,6 @@ fn frame_spec(
     t: &Transforms,
     index: usize,
     fr: &Frame,
-    opts: &LoadOptions,
 ) -> Result<FrameSpec, DataError> {
     let m: Matrix4<f64> = to_matrix::<4, 4>(
         &fr.transform_matrix,
@@ -112,8 +111,7 @@ fn frame_spec(
         }
     };
     let edge_path = image_path(root, &fr.file_path);
-    let rgb_path =
-        (opts.load_rgb || opts.load_alpha).then(|| rgb_path_for(root, &edge_path, split_name));
+    let rgb_path = Some(rgb_path_for(root, &edge_path, split_name));
     Ok(FrameSpec {
         index,
         edge_path,

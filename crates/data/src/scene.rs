@@ -6,6 +6,7 @@ use nalgebra::{Matrix3, Matrix4};
 use nef_geometry::{Aabb, Camera, Intrinsics, Pose};
 use rayon::prelude::*;
 
+use crate::detect::{EdgeDetector, detect_edges};
 use crate::images::{EdgeMap, RgbImage, alpha_of, load_alpha, load_edge_map, load_rgb};
 use crate::json::JsonMatrix;
 use crate::{DataError, emap, nerf};
@@ -28,7 +29,8 @@ pub struct View {
     /// when `LoadOptions::load_alpha` is set, the colour image exists and it has
     /// transparent pixels.
     pub alpha: Option<EdgeMap>,
-    /// Where the edge map was read from.
+    /// Where the edge map was read from: the edge-map file, or the colour image it was
+    /// detected on.
     pub edge_path: PathBuf,
 }
 
@@ -61,6 +63,31 @@ impl EdgeSource {
     }
 }
 
+/// Where the views' edge maps come from.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum EdgeMaps {
+    /// The edge-map files the scene ships (PiDiNet's in ABC-NEF).
+    #[default]
+    Files,
+    /// Our detector on the colour images ([`detect_edges`]); every view needs one.
+    Detect(EdgeDetector),
+    /// [`EdgeMaps::Detect`] when every view has a colour image and the first one has a
+    /// transparent background (a render of an isolated object, where the detector is
+    /// exact); otherwise [`EdgeMaps::Files`], as for photographs.
+    Auto(EdgeDetector),
+}
+
+/// Which edge maps a loaded scene ended up with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EdgeOrigin {
+    /// Read from the scene's edge-map files.
+    #[default]
+    Files,
+    /// Detected on the colour images.
+    Detected,
+}
+
 /// Which views to load.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
 pub enum Split {
@@ -72,13 +99,15 @@ pub enum Split {
 }
 
 /// How to load a scene.
-#[derive(Debug, Clone, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct LoadOptions {
     /// Target width in pixels; the height scales by the same factor (rounded). `None` keeps
     /// the native size.
     pub resolution: Option<u32>,
     /// Edge maps to read in the EMAP layout.
     pub edge_source: EdgeSource,
+    /// Read the edge maps or detect them on the colour images.
+    pub edges: EdgeMaps,
     /// Also load the colour images.
     pub load_rgb: bool,
     /// Also read the object masks from the colour images' alpha where those images exist
@@ -97,6 +126,8 @@ pub struct Scene {
     pub layout: Layout,
     /// The views, in the order of the camera file's frames.
     pub views: Vec<View>,
+    /// Where the views' edge maps came from.
+    pub edge_origin: EdgeOrigin,
     /// Box the object lies in (world frame).
     pub bounds: Aabb,
     /// Near bound of the sampling range along rays.
@@ -145,10 +176,11 @@ pub fn load_scene(dir: &Path, opts: &LoadOptions) -> Result<Scene, DataError> {
             path: parsed.json_path,
         });
     }
+    let detector = edge_detector(&parsed.frames, opts)?;
     let loaded: Vec<(View, bool)> = parsed
         .frames
         .par_iter()
-        .map(|f| load_view(f, &parsed.json_path, opts))
+        .map(|f| load_view(f, &parsed.json_path, opts, detector.as_ref()))
         .collect::<Result<_, _>>()?;
     let count = loaded.len();
     if loaded.iter().all(|(_, empty)| *empty) {
@@ -180,11 +212,39 @@ pub fn load_scene(dir: &Path, opts: &LoadOptions) -> Result<Scene, DataError> {
         root: dir.to_path_buf(),
         layout,
         views,
+        edge_origin: if detector.is_some() {
+            EdgeOrigin::Detected
+        } else {
+            EdgeOrigin::Files
+        },
         bounds: parsed.bounds,
         near: parsed.near,
         far: parsed.far,
         world_to_gt: parsed.world_to_gt,
     })
+}
+
+/// The detector to run on every view's colour image, or `None` to read the edge-map files.
+fn edge_detector(
+    frames: &[FrameSpec],
+    opts: &LoadOptions,
+) -> Result<Option<EdgeDetector>, DataError> {
+    match opts.edges {
+        EdgeMaps::Files => Ok(None),
+        EdgeMaps::Detect(d) => Ok(Some(d)),
+        EdgeMaps::Auto(d) => {
+            let renders: Option<Vec<&Path>> =
+                frames.iter().map(|f| f.rgb_path.as_deref()).collect();
+            let Some(renders) = renders.filter(|r| r.iter().all(|p| p.is_file())) else {
+                return Ok(None);
+            };
+            let masked = match renders.first() {
+                Some(first) => load_alpha(first)?.is_some(),
+                None => false,
+            };
+            Ok(masked.then_some(d))
+        }
+    }
 }
 
 fn detect_layout(dir: &Path) -> Result<Layout, DataError> {
@@ -244,8 +304,21 @@ fn load_view(
     f: &FrameSpec,
     json_path: &Path,
     opts: &LoadOptions,
+    detector: Option<&EdgeDetector>,
 ) -> Result<(View, bool), DataError> {
-    let edge = load_edge_map(&f.edge_path)?;
+    let (edge, colour, edge_path) = match (detector, &f.rgb_path) {
+        (Some(det), Some(p)) => {
+            let c = load_rgb(p)?;
+            (detect_edges(&c, det), Some(c), p.clone())
+        }
+        (Some(_), None) => {
+            return Err(DataError::MissingFile {
+                path: f.edge_path.clone(),
+                detail: "edge detection needs a colour image for this view".into(),
+            });
+        }
+        (None, _) => (load_edge_map(&f.edge_path)?, None, f.edge_path.clone()),
+    };
     let (w, h) = (edge.width, edge.height);
     let bad_k = |source| DataError::BadIntrinsics {
         path: json_path.to_path_buf(),
@@ -299,18 +372,11 @@ fn load_view(
             })
         }
     };
-    let rgb = match &f.rgb_path {
-        Some(p) if opts.load_rgb => {
-            let c = load_rgb(p)?;
-            check_size(p, c.width, c.height)?;
-            Some(c)
-        }
-        _ => None,
-    };
-    let alpha = match (&rgb, &f.rgb_path) {
+    // A detected view already holds its colour image: reuse it for the mask and the colour.
+    let alpha = match (&colour, &f.rgb_path) {
         _ if !opts.load_alpha => None,
         (Some(c), _) => alpha_of(c),
-        (None, Some(p)) if p.is_file() => {
+        (None, Some(p)) if p.is_file() && !opts.load_rgb => {
             let a = load_alpha(p)?;
             if let Some(a) = &a {
                 check_size(p, a.width, a.height)?;
@@ -318,6 +384,20 @@ fn load_view(
             a
         }
         _ => None,
+    };
+    let rgb = match (colour, &f.rgb_path) {
+        _ if !opts.load_rgb => None,
+        (Some(c), _) => Some(c),
+        (None, Some(p)) => {
+            let c = load_rgb(p)?;
+            check_size(p, c.width, c.height)?;
+            Some(c)
+        }
+        (None, None) => None,
+    };
+    let alpha = match (&rgb, alpha) {
+        (Some(c), None) if opts.load_alpha => alpha_of(c),
+        (_, a) => a,
     };
     let empty = edge.is_empty_of_edges(EMPTY_EDGE_THRESHOLD);
     let mut camera = Camera::new(intrinsics, f.pose);
@@ -346,7 +426,7 @@ fn load_view(
             edge,
             rgb,
             alpha,
-            edge_path: f.edge_path.clone(),
+            edge_path,
         },
         empty,
     ))

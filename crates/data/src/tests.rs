@@ -8,7 +8,10 @@ use nef_geometry::{
 };
 use serde_json::{Value, json};
 
-use crate::{DataError, EdgeSource, Layout, LoadOptions, Split, load_scene};
+use crate::{
+    DataError, EdgeDetector, EdgeMaps, EdgeOrigin, EdgeSource, Layout, LoadOptions, Split,
+    load_scene,
+};
 
 const N: usize = 3;
 const SIZE: u32 = 16;
@@ -697,4 +700,68 @@ fn object_masks_from_alpha() {
     let e = load_scene(d.path(), &opts).unwrap_err();
     assert!(matches!(e, DataError::SizeMismatch { .. }), "{e:?}");
     assert_names(&e, "1_colors.png");
+}
+
+#[test]
+fn edge_maps_detected_on_renders() {
+    let auto = LoadOptions {
+        edges: EdgeMaps::Auto(EdgeDetector::default()),
+        ..LoadOptions::default()
+    };
+    // Opaque renders (photographs): Auto reads the shipped maps.
+    let d = nerf_scene(true);
+    let s = load_scene(d.path(), &auto).unwrap();
+    assert_eq!(s.edge_origin, EdgeOrigin::Files);
+    assert!(s.views[0].edge_path.ends_with("train/0_colors.png"));
+    // Renders of an object on a transparent background: Auto detects, and the maps no
+    // longer need to exist.
+    let square = RgbaImage::from_fn(SIZE, SIZE, |i, j| {
+        let inside = (4..12).contains(&i) && (4..12).contains(&j);
+        Rgba([150, 150, 150, if inside { 255 } else { 0 }])
+    });
+    for k in 0..N {
+        square
+            .save(d.path().join(format!("train_img/{k}_colors.png")))
+            .unwrap();
+        std::fs::remove_file(d.path().join(format!("train/{k}_colors.png"))).unwrap();
+    }
+    let s = load_scene(d.path(), &auto).unwrap();
+    assert_eq!(s.edge_origin, EdgeOrigin::Detected);
+    let v = &s.views[1];
+    assert!(v.edge_path.ends_with("train_img/1_colors.png"));
+    assert!(v.edge.get(4, 8) > 0.9 && v.edge.get(11, 8) > 0.9);
+    assert_eq!(v.edge.get(8, 8), 0.0);
+    assert_eq!(v.edge.get(0, 0), 0.0);
+    assert!(v.rgb.is_none() && v.alpha.is_none());
+    // Detected at full size, then resized like any map; the mask comes from the same image.
+    let small = load_scene(
+        d.path(),
+        &LoadOptions {
+            resolution: Some(SIZE / 2),
+            load_alpha: true,
+            load_rgb: true,
+            ..auto.clone()
+        },
+    )
+    .unwrap();
+    let v = &small.views[0];
+    assert_eq!((v.edge.width, v.edge.height), (SIZE / 2, SIZE / 2));
+    assert_eq!(v.alpha.as_ref().map(|a| a.width), Some(SIZE / 2));
+    assert_eq!(v.rgb.as_ref().map(|c| c.width), Some(SIZE / 2));
+    // Detect insists on every render; a missing or corrupt one is an error naming it.
+    let detect = LoadOptions {
+        edges: EdgeMaps::Detect(EdgeDetector::default()),
+        ..LoadOptions::default()
+    };
+    std::fs::remove_file(d.path().join("train_img/2_colors.png")).unwrap();
+    // Auto falls back to the shipped maps, which are gone here.
+    let e = load_scene(d.path(), &auto).unwrap_err();
+    assert!(matches!(e, DataError::MissingFile { .. }), "{e:?}");
+    assert_names(&e, "train/");
+    let e = load_scene(d.path(), &detect).unwrap_err();
+    assert_names(&e, "train_img/2_colors.png");
+    std::fs::write(d.path().join("train_img/2_colors.png"), b"not a png").unwrap();
+    let e = load_scene(d.path(), &detect).unwrap_err();
+    assert!(matches!(e, DataError::Decode { .. }), "{e:?}");
+    assert_names(&e, "2_colors.png");
 }

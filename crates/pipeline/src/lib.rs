@@ -38,7 +38,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use nef_curves::{CurveSet, FitConfig};
-use nef_data::{LoadOptions, Scene};
+use nef_data::{EdgeDetector, EdgeMaps, EdgeOrigin, LoadOptions, Scene};
 use nef_eval::{Evaluation, Protocols};
 use nef_field::FieldCheckpoint;
 use nef_points::ExtractConfig;
@@ -106,6 +106,9 @@ pub const MIN_VIEWS: usize = 2;
 pub struct ReconstructConfig {
     /// Training resolution (image width in pixels; the reference uses 400).
     pub resolution: Option<u32>,
+    /// The shipped edge maps, or our detector on the renders (default: detect on renders of
+    /// an isolated object, read the maps otherwise).
+    pub edges: EdgeMaps,
     /// Field training.
     pub train: TrainConfig,
     /// Point extraction.
@@ -128,6 +131,7 @@ impl Default for ReconstructConfig {
     fn default() -> Self {
         Self {
             resolution: Some(400),
+            edges: EdgeMaps::Auto(EdgeDetector::default()),
             train: TrainConfig::voxel(),
             extract: ExtractConfig::default(),
             silhouette_filter: Some(SilhouetteFilter::default()),
@@ -262,6 +266,8 @@ pub struct ReconstructReport {
     pub output: PathBuf,
     /// Settings used.
     pub settings: serde_json::Value,
+    /// Whether the edge maps were the scene's files or detected on its renders.
+    pub edge_maps: EdgeOrigin,
     /// Time per stage.
     pub seconds: StageSeconds,
     /// Output counts.
@@ -298,6 +304,7 @@ pub fn reconstruct(
         scene_dir,
         &LoadOptions {
             resolution: cfg.resolution,
+            edges: cfg.edges,
             load_alpha: cfg
                 .silhouette_filter
                 .is_some_and(|f| f.min_inner_fraction > 0.0),
@@ -452,11 +459,13 @@ pub fn reconstruct(
         output: out_dir.to_path_buf(),
         settings: serde_json::json!({
             "resolution": cfg.resolution,
+            "edges": format!("{:?}", cfg.edges),
             "train": &cfg.train,
             "extract": &cfg.extract,
             "silhouette_filter": cfg.silhouette_filter.map(|f| format!("{f:?}")),
             "fit": format!("{:?}", cfg.fit),
         }),
+        edge_maps: scene.edge_origin,
         seconds,
         counts,
         training: serde_json::json!({

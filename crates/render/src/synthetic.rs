@@ -59,6 +59,7 @@ pub fn wire_cube_scene(n_views: usize, size: u32) -> Result<Scene, RenderError> 
         root: "synthetic-wire-cube".into(),
         layout: Layout::NerfBlender,
         views,
+        edge_origin: nef_data::EdgeOrigin::Files,
         bounds: Aabb::cube(-0.1, 1.1).map_err(nef_data::DataError::from)?,
         near: 2.0,
         far: 6.0,
