@@ -61,6 +61,8 @@ fn reconstructs_a_box_and_its_outputs_parse_back() {
     let rep: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
     assert!(rep["seconds"]["total"].as_f64().unwrap() > 0.0);
+    // The renders have a transparent background, so the default detects edges on them.
+    assert_eq!(rep["edge_maps"], "detected");
     nef_field::load_density_field(&out.join("field.nef")).unwrap();
     // No staging folder is left beside the output.
     let leftovers: Vec<_> = std::fs::read_dir(d.path())

@@ -1,22 +1,40 @@
-//! Our own 2D edge detector for renders: the colour gradient of the image composited on black,
-//! with soft, PiDiNet-like output.
+//! Our own 2D edge detector for renders: colour steps of the image composited on black, with
+//! soft, PiDiNet-like output.
 //!
-//! On CAD renders (flat-shaded faces on a transparent background) the faces meeting at a sharp
-//! edge differ in shade, often by only a few grey levels, while each face is nearly uniform.
-//! A Sobel step detector with low thresholds finds those edges one or two pixels wide and in
-//! place, where learnt detectors such as PiDiNet draw bands five to eight pixels wide that
-//! merge edges lying close together.
+//! On CAD renders (faces on a transparent background) the faces meeting at a sharp edge differ
+//! in shade, often by only a few grey levels. A step detector with low thresholds finds those
+//! edges one or two pixels wide and in place, where learnt detectors such as PiDiNet draw bands
+//! five to eight pixels wide that merge edges lying close together. A plain gradient detector
+//! with such thresholds also fires on the smooth shading of curved faces (a fillet turns the
+//! shade by half its range within a few pixels), so the default measures the *excess* of a
+//! step over the slopes beside it, which is zero on any smooth ramp.
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::images::{EdgeMap, RgbImage};
 
+/// How a colour channel's step across a pixel is measured.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StepMeasure {
+    /// Along x and along y (each smoothed `[1 2 1]` across): the difference `S` of the values
+    /// one pixel before and after, less the larger of the same differences two pixels further
+    /// out on either side that have the sign of `S`. A ramp gives 0; a step, a thin line or a
+    /// thin strip gives its height; two steps the same way within three pixels (a staircase)
+    /// weaken each other.
+    #[default]
+    Excess,
+    /// The Sobel gradient magnitude / 4 (the height of a step, and the slope of a ramp too).
+    Sobel,
+}
+
 /// Settings of [`detect_edges`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct EdgeDetector {
-    /// Colour step height (Sobel magnitude / 4 per channel, in `[0, 1]` units) where the
-    /// response starts.
+    /// How steps are measured.
+    pub measure: StepMeasure,
+    /// Colour step height (in `[0, 1]` units) where the response starts.
     pub color_lo: f32,
     /// Colour step height where the response saturates at 1.
     pub color_hi: f32,
@@ -25,22 +43,25 @@ pub struct EdgeDetector {
 }
 
 impl Default for EdgeDetector {
-    /// Thresholds for noise-free renders: a step of 0.02 (five grey levels) is a full edge.
-    /// On the ABC-NEF renders of 00000006, 0.003 to 0.012 and 0.005 to 0.02 give the same
-    /// curves; 0.01 to 0.04 already loses faint creases (docs/benchmarks.md).
+    /// For noise-free 8-bit renders: a step of 0.012 (three grey levels) is a full edge, one
+    /// grey level of quantisation gives almost nothing. On the ABC-NEF renders of 00000006
+    /// this scores NEF F 0.9985; 0.005 to 0.02 loses two faint creases (docs/benchmarks.md).
     fn default() -> Self {
         Self {
-            color_lo: 0.005,
-            color_hi: 0.02,
+            measure: StepMeasure::Excess,
+            color_lo: 0.003,
+            color_hi: 0.012,
             gain: 1.4,
         }
     }
 }
 
 impl EdgeDetector {
-    /// Thresholds for images with shading noise or texture, like the maps nef-synth ships.
+    /// The Sobel detector with coarse thresholds, for maps that imitate a learnt detector's
+    /// (nef-synth's shipped maps).
     pub fn coarse() -> Self {
         Self {
+            measure: StepMeasure::Sobel,
             color_lo: 0.03,
             color_hi: 0.12,
             gain: 1.4,
@@ -49,8 +70,8 @@ impl EdgeDetector {
 }
 
 /// Soft edge map in `[0, 1]` of an RGBA image: per pixel the largest of the smoothstepped
-/// Sobel colour steps of the RGB channels composited on black and the alpha step
-/// (silhouettes, kept linear), then a 3x3 binomial blur and the gain.
+/// colour steps of the RGB channels composited on black and the alpha step (silhouettes, kept
+/// linear), then a 3x3 binomial blur and the gain.
 pub fn detect_edges(img: &RgbImage, det: &EdgeDetector) -> EdgeMap {
     let (w, h) = (img.width as usize, img.height as usize);
     let raw = gradient_response(w, h, &img.data, det);
@@ -69,34 +90,98 @@ pub fn gradient_response(w: usize, h: usize, rgba: &[[f32; 4]], det: &EdgeDetect
     if w == 0 || h == 0 || rgba.len() != w * h {
         return raw;
     }
-    let at = |i: isize, j: isize| {
-        let i = i.clamp(0, w as isize - 1) as usize;
-        let j = j.clamp(0, h as isize - 1) as usize;
-        &rgba[j * w + i]
-    };
+    for ch in 0..4 {
+        let plane: Vec<f32> = rgba
+            .iter()
+            .map(|p| if ch == 3 { p[3] } else { p[ch] * p[3] })
+            .collect();
+        let response = |g: f32| {
+            if ch == 3 {
+                g.clamp(0.0, 1.0)
+            } else {
+                smoothstep(det.color_lo, det.color_hi, g)
+            }
+        };
+        match det.measure {
+            StepMeasure::Sobel => sobel_steps(&plane, w, h, &mut raw, response),
+            StepMeasure::Excess => excess_steps(&plane, w, h, &mut raw, response),
+        }
+    }
+    raw
+}
+
+/// Clamped lookup in a row-major plane.
+#[inline]
+fn at(plane: &[f32], w: usize, h: usize, i: isize, j: isize) -> f32 {
+    let i = i.clamp(0, w as isize - 1) as usize;
+    let j = j.clamp(0, h as isize - 1) as usize;
+    plane[j * w + i]
+}
+
+/// `raw = max(raw, response(sobel magnitude / 4))`.
+fn sobel_steps(
+    plane: &[f32],
+    w: usize,
+    h: usize,
+    raw: &mut [f32],
+    response: impl Fn(f32) -> f32 + Sync,
+) {
     raw.par_chunks_mut(w).enumerate().for_each(|(j, row)| {
         let j = j as isize;
         for (i, out) in row.iter_mut().enumerate() {
             let i = i as isize;
-            let mut best = 0.0f32;
-            for ch in 0..4 {
-                let v = |di: isize, dj: isize| {
-                    let p = at(i + di, j + dj);
-                    if ch == 3 { p[3] } else { p[ch] * p[3] }
-                };
-                let gx = v(1, -1) + 2.0 * v(1, 0) + v(1, 1) - v(-1, -1) - 2.0 * v(-1, 0) - v(-1, 1);
-                let gy = v(-1, 1) + 2.0 * v(0, 1) + v(1, 1) - v(-1, -1) - 2.0 * v(0, -1) - v(1, -1);
-                let g = 0.25 * gx.hypot(gy);
-                best = best.max(if ch == 3 {
-                    g.min(1.0)
-                } else {
-                    smoothstep(det.color_lo, det.color_hi, g)
-                });
-            }
-            *out = best;
+            let v = |di: isize, dj: isize| at(plane, w, h, i + di, j + dj);
+            let gx = v(1, -1) + 2.0 * v(1, 0) + v(1, 1) - v(-1, -1) - 2.0 * v(-1, 0) - v(-1, 1);
+            let gy = v(-1, 1) + 2.0 * v(0, 1) + v(1, 1) - v(-1, -1) - 2.0 * v(0, -1) - v(1, -1);
+            *out = out.max(response(0.25 * gx.hypot(gy)));
         }
     });
-    raw
+}
+
+/// `raw = max(raw, response(step excess))` along x and along y ([`StepMeasure::Excess`]).
+fn excess_steps(
+    plane: &[f32],
+    w: usize,
+    h: usize,
+    raw: &mut [f32],
+    response: impl Fn(f32) -> f32 + Sync,
+) {
+    // Smoothed across each direction first, as Sobel does: `across_y` serves the x steps.
+    let smooth = |vertical: bool| {
+        let mut out = vec![0.0f32; w * h];
+        out.par_chunks_mut(w).enumerate().for_each(|(j, row)| {
+            let j = j as isize;
+            for (i, o) in row.iter_mut().enumerate() {
+                let i = i as isize;
+                let (a, b) = if vertical {
+                    (at(plane, w, h, i, j - 1), at(plane, w, h, i, j + 1))
+                } else {
+                    (at(plane, w, h, i - 1, j), at(plane, w, h, i + 1, j))
+                };
+                *o = 0.25 * (a + b) + 0.5 * at(plane, w, h, i, j);
+            }
+        });
+        out
+    };
+    let across_y = smooth(true);
+    let across_x = smooth(false);
+    raw.par_chunks_mut(w).enumerate().for_each(|(j, row)| {
+        let j = j as isize;
+        for (i, out) in row.iter_mut().enumerate() {
+            let i = i as isize;
+            let x = |d: isize| at(&across_y, w, h, i + d, j);
+            let y = |d: isize| at(&across_x, w, h, i, j + d);
+            // Only slopes of the step's own sign count against it: a ramp (or a staircase)
+            // goes on in that direction, while a thin line or strip turns back.
+            let excess = |f: &dyn Fn(isize) -> f32| {
+                let s = f(1) - f(-1);
+                let l = (f(-1) - f(-3)) * s.signum();
+                let r = (f(3) - f(1)) * s.signum();
+                s.abs() - l.max(r).max(0.0)
+            };
+            *out = out.max(response(excess(&x))).max(response(excess(&y)));
+        }
+    });
 }
 
 /// The last step of [`detect_edges`]: a separable `[1 2 1] / 4` blur with clamped borders,
@@ -164,29 +249,66 @@ mod tests {
         assert!(c.data.iter().all(|&v| v < 1e-6));
     }
 
-    #[test]
-    fn flat_images_and_smooth_shading_give_nothing() {
-        let flat = step_image(12, 0.5, 0.5);
-        assert!(
-            detect_edges(&flat, &EdgeDetector::default())
-                .data
-                .iter()
-                .all(|&v| v == 0.0)
-        );
-        // A ramp of 0.002 per pixel (a curved face's shading) stays below the threshold.
-        let w = 32u32;
-        let ramp = RgbImage {
+    /// A `w x w` opaque image whose grey level is `f(column)`.
+    fn columns(w: u32, f: impl Fn(u32) -> f32) -> RgbImage {
+        RgbImage {
             width: w,
             height: w,
             data: (0..w * w)
                 .map(|k| {
-                    let g = 0.2 + 0.002 * (k % w) as f32;
+                    let g = f(k % w);
                     [g, g, g, 1.0]
                 })
                 .collect(),
+        }
+    }
+
+    #[test]
+    fn flat_images_and_smooth_shading_give_nothing() {
+        let det = EdgeDetector::default();
+        let flat = step_image(12, 0.5, 0.5);
+        assert!(detect_edges(&flat, &det).data.iter().all(|&v| v == 0.0));
+        // The steep shading of a fillet, 0.05 per pixel: no step excess anywhere...
+        let ramp = columns(32, |i| 0.1 + 0.025 * i as f32);
+        assert!(detect_edges(&ramp, &det).data.iter().all(|&v| v == 0.0));
+        // ... while the Sobel measure takes the slope for an edge.
+        let sobel = EdgeDetector {
+            measure: StepMeasure::Sobel,
+            ..det
         };
-        let e = detect_edges(&ramp, &EdgeDetector::default());
-        assert!(e.data.iter().all(|&v| v == 0.0));
+        assert!(detect_edges(&ramp, &sobel).get(16, 16) > 0.9);
+        // One grey level of quantisation is almost nothing.
+        let level = step_image(16, 0.5, 0.5 + 1.0 / 255.0);
+        assert!(detect_edges(&level, &det).data.iter().all(|&v| v < 0.05));
+    }
+
+    #[test]
+    fn thin_lines_and_strips_count_staircases_weaken() {
+        let det = EdgeDetector::default();
+        // A one-pixel line and a two-pixel strip, five grey levels brighter: a plain excess
+        // would cancel them against their own far side.
+        for width in [1, 2] {
+            let img = columns(24, |i| {
+                if (12..12 + width).contains(&i) {
+                    0.52
+                } else {
+                    0.5
+                }
+            });
+            let e = detect_edges(&img, &det);
+            // Each side of the line is a step: a ridge of about 0.7 over three pixels.
+            let row: Vec<f32> = (11..14).map(|i| e.get(i, 12)).collect();
+            assert!(row.iter().all(|&v| v > 0.6), "width {width}: {row:?}");
+            assert_eq!(e.get(4, 12), 0.0);
+        }
+        // Two steps up within two pixels: each is judged against the other.
+        let stairs = columns(24, |i| {
+            0.5 + 0.02 * (i >= 11) as u8 as f32 + 0.02 * (i >= 13) as u8 as f32
+        });
+        let one = columns(24, |i| 0.5 + 0.04 * (i >= 12) as u8 as f32);
+        let (a, b) = (detect_edges(&stairs, &det), detect_edges(&one, &det));
+        assert!(b.get(11, 12) > 0.9);
+        assert!(a.get(12, 12) < b.get(11, 12));
     }
 
     #[test]

@@ -52,18 +52,20 @@ pub fn detect_edges(view: &ViewRender) -> Vec<f32> {
             0.0
         }
     };
-    raw.par_chunks_mut(w.max(1)).enumerate().for_each(|(j, row)| {
-        let j = j as isize;
-        for (i, out) in row.iter_mut().enumerate() {
-            let i = i as isize;
-            let w0 = inv_depth(i, j);
-            if w0 > 0.0 {
-                let dx = (inv_depth(i - 1, j) - 2.0 * w0 + inv_depth(i + 1, j)).abs();
-                let dy = (inv_depth(i, j - 1) - 2.0 * w0 + inv_depth(i, j + 1)).abs();
-                *out = out.max(smoothstep(DEPTH_LO, DEPTH_HI, dx.max(dy) / w0));
+    raw.par_chunks_mut(w.max(1))
+        .enumerate()
+        .for_each(|(j, row)| {
+            let j = j as isize;
+            for (i, out) in row.iter_mut().enumerate() {
+                let i = i as isize;
+                let w0 = inv_depth(i, j);
+                if w0 > 0.0 {
+                    let dx = (inv_depth(i - 1, j) - 2.0 * w0 + inv_depth(i + 1, j)).abs();
+                    let dy = (inv_depth(i, j - 1) - 2.0 * w0 + inv_depth(i, j + 1)).abs();
+                    *out = out.max(smoothstep(DEPTH_LO, DEPTH_HI, dx.max(dy) / w0));
+                }
             }
-        }
-    });
+        });
     finish_response(&raw, w, h, det.gain)
 }
 

@@ -46,6 +46,9 @@ pub struct RenderOptions {
     pub ideal_line_width: f64,
     /// Also write `train_depth/` and `val_depth/` (16-bit PNG, units of [`DEPTH_UNIT`]).
     pub write_depth: bool,
+    /// Faces meeting at less than this angle (degrees) are shaded smoothly, like a curved
+    /// surface; 0 shades every facet flat.
+    pub smooth_angle_deg: f64,
 }
 
 impl Default for RenderOptions {
@@ -60,6 +63,7 @@ impl Default for RenderOptions {
             edge_mode: EdgeMode::Detector,
             ideal_line_width: 2.5,
             write_depth: true,
+            smooth_angle_deg: crate::render::DEFAULT_SMOOTH_ANGLE_DEG,
         }
     }
 }
@@ -303,7 +307,7 @@ fn write_scene(
     val: &[Camera],
     hash: &str,
 ) -> Result<(), SynthError> {
-    let renderer = Renderer::new(&object.mesh);
+    let renderer = Renderer::with_smoothing(&object.mesh, opts.smooth_angle_deg);
     for (split, cams) in [("train", train), ("val", val)] {
         mkdir(&dir.join(split))?;
         mkdir(&dir.join(format!("{split}_img")))?;

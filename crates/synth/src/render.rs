@@ -67,21 +67,47 @@ impl ViewRender {
     }
 }
 
-/// Renders views of one mesh (BVH and face normals built once).
+/// Faces that meet at less than this many degrees are shaded as one smooth surface. The
+/// facets of our curved surfaces turn by 1.4 to 2.8 degrees; the sharpest crease of the
+/// suite's objects, which must stay visible, turns by 30.
+pub const DEFAULT_SMOOTH_ANGLE_DEG: f64 = 20.0;
+
+/// Renders views of one mesh (BVH and shading normals built once).
 #[derive(Debug, Clone)]
 pub struct Renderer {
     bvh: Bvh,
     normals: Vec<Vector3<f64>>,
+    /// Per triangle: its corners and their shading normals (`None`: flat-shaded).
+    smooth: Option<Vec<SmoothTriangle>>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct SmoothTriangle {
+    corners: [Point3<f64>; 3],
+    normals: [Vector3<f64>; 3],
 }
 
 impl Renderer {
-    /// Prepares a mesh for ray casting.
+    /// Prepares a mesh for ray casting, shading faces that meet at less than
+    /// [`DEFAULT_SMOOTH_ANGLE_DEG`] smoothly (as ABC-NEF's renders do).
     pub fn new(mesh: &Mesh) -> Self {
+        Self::with_smoothing(mesh, DEFAULT_SMOOTH_ANGLE_DEG)
+    }
+
+    /// Prepares a mesh for ray casting. Faces meeting at less than `smooth_angle_deg` get
+    /// interpolated corner normals (the mean of the adjacent face normals within that angle,
+    /// weighted by area), so a tessellated curved surface shades without facet steps; `0`
+    /// gives flat shading.
+    pub fn with_smoothing(mesh: &Mesh, smooth_angle_deg: f64) -> Self {
+        let normals: Vec<Vector3<f64>> = (0..mesh.triangles.len())
+            .map(|t| mesh.face_normal(t))
+            .collect();
+        let smooth = (smooth_angle_deg > 0.0)
+            .then(|| smooth_normals(mesh, &normals, smooth_angle_deg.to_radians().cos()));
         Self {
             bvh: Bvh::new(mesh),
-            normals: (0..mesh.triangles.len())
-                .map(|t| mesh.face_normal(t))
-                .collect(),
+            normals,
+            smooth,
         }
     }
 
@@ -90,8 +116,8 @@ impl Renderer {
         &self.bvh
     }
 
-    /// Renders one view: one ray per pixel centre, flat Lambert shading plus ambient with
-    /// the three camera-fixed lights, both cores over rows.
+    /// Renders one view: one ray per pixel centre, Lambert shading plus ambient with the
+    /// three camera-fixed lights, both cores over rows.
     pub fn render(&self, camera: &Camera) -> ViewRender {
         let (w, h) = (camera.width(), camera.height());
         let mut pixels = vec![Pixel::default(); w as usize * h as usize];
@@ -112,8 +138,12 @@ impl Renderer {
                         };
                         continue;
                     };
-                    let mut n = self.normals[hit.triangle];
-                    if n.dot(&ray.dir) > 0.0 {
+                    let face = self.normals[hit.triangle];
+                    let mut n = match &self.smooth {
+                        Some(st) => st[hit.triangle].normal_at(&(ray.origin + ray.dir * hit.t)),
+                        None => face,
+                    };
+                    if face.dot(&ray.dir) > 0.0 {
                         n = -n;
                     }
                     let nc = rot_t * n;
@@ -169,6 +199,63 @@ pub fn orbit_cameras(
                 Vector3::z()
             };
             Ok(Camera::new(intrinsics, Pose::look_at(&eye, &target, &up)?))
+        })
+        .collect()
+}
+
+impl SmoothTriangle {
+    /// The shading normal at a point of the triangle: corner normals blended by the point's
+    /// barycentric coordinates (clamped, for hits a rounding error outside).
+    fn normal_at(&self, p: &Point3<f64>) -> Vector3<f64> {
+        let [a, b, c] = self.corners;
+        let (e0, e1, e2) = (b - a, c - a, p - a);
+        let (d00, d01, d11) = (e0.dot(&e0), e0.dot(&e1), e1.dot(&e1));
+        let (d20, d21) = (e2.dot(&e0), e2.dot(&e1));
+        let den = d00 * d11 - d01 * d01;
+        if den.abs() < f64::MIN_POSITIVE {
+            return self.normals[0];
+        }
+        let v = ((d11 * d20 - d01 * d21) / den).clamp(0.0, 1.0);
+        let w = ((d00 * d21 - d01 * d20) / den).clamp(0.0, 1.0 - v);
+        let n = self.normals[0] * (1.0 - v - w) + self.normals[1] * v + self.normals[2] * w;
+        n.try_normalize(0.0).unwrap_or(self.normals[0])
+    }
+}
+
+/// Corner normals: at each corner, the area-weighted mean of the normals of the triangles
+/// that share the corner's position and turn from this one by less than the angle whose
+/// cosine is `min_cos`. Corners are matched by position, since the loft builder repeats
+/// vertices along seams and cap rims.
+fn smooth_normals(mesh: &Mesh, normals: &[Vector3<f64>], min_cos: f64) -> Vec<SmoothTriangle> {
+    use std::collections::HashMap;
+    let key = |p: &Point3<f64>| p.coords.map(|x| (x * 1e9).round() as i64);
+    let mut at: HashMap<_, Vec<u32>> = HashMap::new();
+    for (t, tri) in mesh.triangles.iter().enumerate() {
+        for &v in tri {
+            at.entry(key(&mesh.vertices[v as usize]))
+                .or_default()
+                .push(t as u32);
+        }
+    }
+    let area = |t: usize| {
+        let [a, b, c] = mesh.corners(t);
+        0.5 * (b - a).cross(&(c - a)).norm()
+    };
+    (0..mesh.triangles.len())
+        .map(|t| {
+            let corners = mesh.corners(t);
+            let n0 = normals[t];
+            let normals = corners.map(|p| {
+                let mut sum = Vector3::zeros();
+                for &u in at.get(&key(&p)).map_or(&[][..], Vec::as_slice) {
+                    let nu = normals[u as usize];
+                    if nu.dot(&n0) >= min_cos {
+                        sum += nu * area(u as usize);
+                    }
+                }
+                sum.try_normalize(0.0).unwrap_or(n0)
+            });
+            SmoothTriangle { corners, normals }
         })
         .collect()
 }
