@@ -72,6 +72,18 @@ impl EdgeDetector {
 /// Soft edge map in `[0, 1]` of an RGBA image: per pixel the largest of the smoothstepped
 /// colour steps of the RGB channels composited on black and the alpha step (silhouettes, kept
 /// linear), then a 3x3 binomial blur and the gain.
+///
+/// ```
+/// use nef_data::{EdgeDetector, RgbImage, detect_edges};
+/// // Two flat faces, four grey levels apart, meeting at column 8 of a 16x16 render.
+/// let data = (0..256u32)
+///     .map(|k| if k % 16 < 8 { [0.60, 0.60, 0.60, 1.0] } else { [0.616, 0.616, 0.616, 1.0] })
+///     .collect();
+/// let img = RgbImage { width: 16, height: 16, data };
+/// let edges = detect_edges(&img, &EdgeDetector::default());
+/// assert!(edges.get(7, 5) > 0.9 && edges.get(8, 5) > 0.9);
+/// assert_eq!(edges.get(3, 5), 0.0);
+/// ```
 pub fn detect_edges(img: &RgbImage, det: &EdgeDetector) -> EdgeMap {
     let (w, h) = (img.width as usize, img.height as usize);
     let raw = gradient_response(w, h, &img.data, det);

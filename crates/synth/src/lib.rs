@@ -72,6 +72,6 @@ pub use generate::{
 };
 pub use mesh::{CIRCLE_SEGMENTS, FILLET_SEGMENTS, Mesh, QUARTER_SEGMENTS};
 pub use object::{MAX_SIDES, Solid, SynthObject, build};
-pub use render::{Pixel, Renderer, TARGET, ViewRender, orbit_cameras};
+pub use render::{DEFAULT_SMOOTH_ANGLE_DEG, Pixel, Renderer, TARGET, ViewRender, orbit_cameras};
 pub use spec::{Bore, ObjectSpec, Shape, StackPart, Transform, UnionPart};
 pub use suite::{SUITE_FORMAT, Suite, SuiteEntry};

@@ -320,3 +320,94 @@ fn cameras_follow_abc_nef_conventions() {
         }
     }
 }
+
+/// Pixels of a render whose step detector response is strong away from the silhouette and
+/// from the projected sharp curves (a 4 px margin): facet edges of a curved face.
+fn inner_edge_pixels(
+    view: &nef_synth::ViewRender,
+    cam: &nef_geometry::Camera,
+    curves: &nef_curves::CurveSet,
+) -> usize {
+    let (w, h) = (view.width as usize, view.height as usize);
+    let img = nef_data::RgbImage {
+        width: view.width,
+        height: view.height,
+        data: view
+            .pixels
+            .iter()
+            .map(|p| [p.color[0], p.color[1], p.color[2], p.alpha])
+            .collect(),
+    };
+    let e = nef_data::detect_edges(&img, &nef_data::EdgeDetector::default());
+    let opaque_around = |i: usize, j: usize| {
+        (j.saturating_sub(4)..(j + 5).min(h)).all(|jj| {
+            (i.saturating_sub(4)..(i + 5).min(w)).all(|ii| view.pixels[jj * w + ii].alpha == 1.0)
+        })
+    };
+    let mut near_curve = vec![false; w * h];
+    for p in curves.sample_arc_length(0.002) {
+        let Some(uv) = cam.project(&p) else { continue };
+        let (ci, cj) = (uv.x as isize, uv.y as isize);
+        for jj in cj - 4..=cj + 4 {
+            for ii in ci - 4..=ci + 4 {
+                if (0..w as isize).contains(&ii) && (0..h as isize).contains(&jj) {
+                    near_curve[jj as usize * w + ii as usize] = true;
+                }
+            }
+        }
+    }
+    (0..h)
+        .flat_map(|j| (0..w).map(move |i| (i, j)))
+        .filter(|&(i, j)| e.data[j * w + i] > 0.3 && opaque_around(i, j) && !near_curve[j * w + i])
+        .count()
+}
+
+#[test]
+fn curved_faces_shade_smoothly_and_creases_stay_sharp() {
+    let opts = RenderOptions {
+        width: 400,
+        height: 400,
+        ..RenderOptions::default()
+    };
+    let cams = opts.train_cameras().unwrap();
+    // The side of a cylinder seen from the side: one smooth face, no inner edges, where flat
+    // shading shows the facets to a step detector.
+    let cyl = nef_synth::build(&builtin("cylinder")).unwrap();
+    let (smooth, flat) = (
+        Renderer::new(&cyl.mesh),
+        Renderer::with_smoothing(&cyl.mesh, 0.0),
+    );
+    let (mut s, mut f) = (0, 0);
+    for cam in cams.iter().step_by(10) {
+        let (a, b) = (smooth.render(cam), flat.render(cam));
+        s += inner_edge_pixels(&a, cam, &cyl.curves);
+        f += inner_edge_pixels(&b, cam, &cyl.curves);
+        assert_eq!(
+            a.pixels.iter().map(|p| p.alpha).collect::<Vec<_>>(),
+            b.pixels.iter().map(|p| p.alpha).collect::<Vec<_>>(),
+            "shading changes no coverage"
+        );
+    }
+    eprintln!("cylinder inner edge pixels: smooth {s}, flat {f}");
+    assert!(f > 10 * s.max(10), "smooth {s}, flat {f}");
+    // Creases of 45 degrees (the chamfers) and more are not smoothed: same render.
+    let block = nef_synth::build(&builtin("chamfered-block")).unwrap();
+    let (smooth, flat) = (
+        Renderer::new(&block.mesh),
+        Renderer::with_smoothing(&block.mesh, 0.0),
+    );
+    for cam in cams.iter().step_by(10) {
+        let (a, b) = (smooth.render(cam), flat.render(cam));
+        let diff = a
+            .pixels
+            .iter()
+            .zip(&b.pixels)
+            .map(|(p, q)| {
+                (0..3)
+                    .map(|c| (p.color[c] - q.color[c]).abs())
+                    .fold(0.0f32, f32::max)
+            })
+            .fold(0.0f32, f32::max);
+        assert!(diff < 1e-5, "{diff}");
+    }
+}
