@@ -1,0 +1,48 @@
+//! `nef reconstruct`'s pipeline with its defaults on ABC object 00000006: its curves beat the
+//! original NEF's shipped stage-2 curves under both protocols (NEF-REFERENCE.md: NEF CD
+//! 0.018396, F 0.9961; strict accuracy 8.299, completeness 8.453, F@0.005 18.81, F@0.01
+//! 65.88). Needs NEF_DATA.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod common;
+
+use nef_data::EdgeOrigin;
+use nef_pipeline::{ReconstructConfig, reconstruct};
+
+#[test]
+fn default_reconstruction_beats_the_original_curves() {
+    let Some(dir) = common::abc_object("00000006") else {
+        return;
+    };
+    let out = tempfile::tempdir().unwrap();
+    let mut cfg = ReconstructConfig {
+        previews: 1,
+        ..ReconstructConfig::default()
+    };
+    // Two fixed work chunks: what the default does on 2 cores, on any machine.
+    cfg.train.chunks = 2;
+    let report = reconstruct(&dir, &out.path().join("r"), &cfg, &mut |_| {}).unwrap();
+    // The renders have a transparent background: the maps are ours, not PiDiNet's.
+    assert_eq!(report.edge_maps, EdgeOrigin::Detected);
+    let m = report.metrics.expect("00000006 has ground truth");
+    let (nef, strict) = (m.nef.unwrap(), m.strict.unwrap());
+    eprintln!(
+        "{} curves: NEF CD {:.6} P {:.4} R {:.4} F {:.4}; strict acc {:.3} comp {:.3} F {:.2} / {:.2}",
+        report.counts.curves,
+        nef.chamfer,
+        nef.precision,
+        nef.recall,
+        nef.fscore,
+        strict.accuracy,
+        strict.completeness,
+        strict.fscore(0.005).unwrap(),
+        strict.fscore(0.01).unwrap()
+    );
+    // Measured in release with seed 0: CD 0.007492, F 0.9980, acc 1.058, comp 2.617,
+    // F 97.03 / 99.46.
+    assert!(nef.chamfer < 0.018396, "CD {}", nef.chamfer);
+    assert!(nef.fscore >= 0.9961, "F {}", nef.fscore);
+    assert!(strict.accuracy < 8.299 && strict.completeness < 8.453);
+    assert!(strict.fscore(0.005).unwrap() > 18.81);
+    assert!(strict.fscore(0.01).unwrap() > 65.88);
+}
