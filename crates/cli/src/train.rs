@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
-use nef_data::{EdgeDetector, EdgeMaps, EdgeOrigin, LoadOptions, Scene, Split, load_scene};
+use nef_data::{EdgeMaps, LoadOptions, Scene, Split, load_scene};
 use nef_field::{HashGridConfig, HashGridField, NefMlp, NefMlpConfig};
 use nef_render::{
     Progress, SamplerConfig, TrainConfig, TrainReport, Trainable, build_sampler,
@@ -151,7 +151,14 @@ fn finish<F: Trainable>(
     bar.finish_and_clear();
     let json_path = args.output.join("train.json");
     report.write_json(&json_path)?;
-    render_validation(scene, field, config, &report, &args.output)?;
+    render_validation(
+        scene,
+        field,
+        config,
+        &report,
+        &args.output,
+        args.edges.maps(),
+    )?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
@@ -181,6 +188,7 @@ fn render_validation<F: Trainable>(
     config: &TrainConfig,
     report: &TrainReport,
     out: &Path,
+    edges: EdgeMaps,
 ) -> Result<()> {
     let val = load_scene(
         &scene.root,
@@ -188,10 +196,7 @@ fn render_validation<F: Trainable>(
             resolution: scene.views.first().map(|v| v.edge.width),
             split: Split::Val,
             // The target shown is made the way the training maps were.
-            edges: match scene.edge_origin {
-                EdgeOrigin::Files => EdgeMaps::Files,
-                EdgeOrigin::Detected => EdgeMaps::Detect(EdgeDetector::default()),
-            },
+            edges,
             ..LoadOptions::default()
         },
     )

@@ -159,24 +159,8 @@ fn excess_steps(
     response: impl Fn(f32) -> f32 + Sync,
 ) {
     // Smoothed across each direction first, as Sobel does: `across_y` serves the x steps.
-    let smooth = |vertical: bool| {
-        let mut out = vec![0.0f32; w * h];
-        out.par_chunks_mut(w).enumerate().for_each(|(j, row)| {
-            let j = j as isize;
-            for (i, o) in row.iter_mut().enumerate() {
-                let i = i as isize;
-                let (a, b) = if vertical {
-                    (at(plane, w, h, i, j - 1), at(plane, w, h, i, j + 1))
-                } else {
-                    (at(plane, w, h, i - 1, j), at(plane, w, h, i + 1, j))
-                };
-                *o = 0.25 * (a + b) + 0.5 * at(plane, w, h, i, j);
-            }
-        });
-        out
-    };
-    let across_y = smooth(true);
-    let across_x = smooth(false);
+    let across_y = blur121(plane, w, h, true);
+    let across_x = blur121(plane, w, h, false);
     raw.par_chunks_mut(w).enumerate().for_each(|(j, row)| {
         let j = j as isize;
         for (i, out) in row.iter_mut().enumerate() {
@@ -202,21 +186,26 @@ pub fn finish_response(raw: &[f32], w: usize, h: usize, gain: f32) -> Vec<f32> {
     if w == 0 || h == 0 || raw.len() != w * h {
         return raw.to_vec();
     }
-    let mut tmp = vec![0.0f32; w * h];
-    tmp.par_chunks_mut(w).enumerate().for_each(|(j, row)| {
-        let src = &raw[j * w..(j + 1) * w];
-        for (i, out) in row.iter_mut().enumerate() {
-            let l = src[i.saturating_sub(1)];
-            let r = src[(i + 1).min(w - 1)];
-            *out = 0.25 * (l + r) + 0.5 * src[i];
-        }
-    });
+    let mut out = blur121(&blur121(raw, w, h, false), w, h, true);
+    for v in &mut out {
+        *v = (gain * *v).clamp(0.0, 1.0);
+    }
+    out
+}
+
+/// One `[1 2 1] / 4` pass with clamped borders, along y (`vertical`) or along x.
+fn blur121(plane: &[f32], w: usize, h: usize, vertical: bool) -> Vec<f32> {
     let mut out = vec![0.0f32; w * h];
     out.par_chunks_mut(w).enumerate().for_each(|(j, row)| {
-        let (u, c, d) = (j.saturating_sub(1), j, (j + 1).min(h - 1));
+        let j = j as isize;
         for (i, o) in row.iter_mut().enumerate() {
-            let v = 0.25 * (tmp[u * w + i] + tmp[d * w + i]) + 0.5 * tmp[c * w + i];
-            *o = (gain * v).clamp(0.0, 1.0);
+            let i = i as isize;
+            let (a, b) = if vertical {
+                (at(plane, w, h, i, j - 1), at(plane, w, h, i, j + 1))
+            } else {
+                (at(plane, w, h, i - 1, j), at(plane, w, h, i + 1, j))
+            };
+            *o = 0.25 * (a + b) + 0.5 * at(plane, w, h, i, j);
         }
     });
     out

@@ -92,7 +92,7 @@ pub(crate) fn parse(root: &Path, opts: &LoadOptions) -> Result<Parsed, DataError
             Ok(FrameSpec {
                 index,
                 edge_path: edge_dir.join(&name),
-                rgb_path: Some(root.join(COLOR_DIR).join(&name)),
+                rgb_path: root.join(COLOR_DIR).join(&name),
                 pose,
                 camera: CameraSpec::SizedK {
                     k,

@@ -111,7 +111,7 @@ fn frame_spec(
         }
     };
     let edge_path = image_path(root, &fr.file_path);
-    let rgb_path = Some(rgb_path_for(root, &edge_path, split_name));
+    let rgb_path = rgb_path_for(root, &edge_path, split_name);
     Ok(FrameSpec {
         index,
         edge_path,

@@ -233,13 +233,11 @@ fn edge_detector(
         EdgeMaps::Files => Ok(None),
         EdgeMaps::Detect(d) => Ok(Some(d)),
         EdgeMaps::Auto(d) => {
-            let renders: Option<Vec<&Path>> =
-                frames.iter().map(|f| f.rgb_path.as_deref()).collect();
-            let Some(renders) = renders.filter(|r| r.iter().all(|p| p.is_file())) else {
+            if !frames.iter().all(|f| f.rgb_path.is_file()) {
                 return Ok(None);
-            };
-            let masked = match renders.first() {
-                Some(first) => load_alpha(first)?.is_some(),
+            }
+            let masked = match frames.first() {
+                Some(first) => load_alpha(&first.rgb_path)?.is_some(),
                 None => false,
             };
             Ok(masked.then_some(d))
@@ -275,7 +273,8 @@ pub(crate) struct Parsed {
 pub(crate) struct FrameSpec {
     pub index: usize,
     pub edge_path: PathBuf,
-    pub rgb_path: Option<PathBuf>,
+    /// Where the frame's colour image is expected (it may not exist).
+    pub rgb_path: PathBuf,
     pub pose: Pose,
     pub camera: CameraSpec,
 }
@@ -306,18 +305,12 @@ fn load_view(
     opts: &LoadOptions,
     detector: Option<&EdgeDetector>,
 ) -> Result<(View, bool), DataError> {
-    let (edge, colour, edge_path) = match (detector, &f.rgb_path) {
-        (Some(det), Some(p)) => {
-            let c = load_rgb(p)?;
-            (detect_edges(&c, det), Some(c), p.clone())
+    let (edge, colour, edge_path) = match detector {
+        Some(det) => {
+            let c = load_rgb(&f.rgb_path)?;
+            (detect_edges(&c, det), Some(c), f.rgb_path.clone())
         }
-        (Some(_), None) => {
-            return Err(DataError::MissingFile {
-                path: f.edge_path.clone(),
-                detail: "edge detection needs a colour image for this view".into(),
-            });
-        }
-        (None, _) => (load_edge_map(&f.edge_path)?, None, f.edge_path.clone()),
+        None => (load_edge_map(&f.edge_path)?, None, f.edge_path.clone()),
     };
     let (w, h) = (edge.width, edge.height);
     let bad_k = |source| DataError::BadIntrinsics {
@@ -373,32 +366,28 @@ fn load_view(
         }
     };
     // A detected view already holds its colour image: reuse it for the mask and the colour.
-    let alpha = match (&colour, &f.rgb_path) {
+    let p = &f.rgb_path;
+    let colour = match colour {
+        None if opts.load_rgb => {
+            let c = load_rgb(p)?;
+            check_size(p, c.width, c.height)?;
+            Some(c)
+        }
+        c => c,
+    };
+    let alpha = match &colour {
         _ if !opts.load_alpha => None,
-        (Some(c), _) => alpha_of(c),
-        (None, Some(p)) if p.is_file() && !opts.load_rgb => {
+        Some(c) => alpha_of(c),
+        None if p.is_file() => {
             let a = load_alpha(p)?;
             if let Some(a) = &a {
                 check_size(p, a.width, a.height)?;
             }
             a
         }
-        _ => None,
+        None => None,
     };
-    let rgb = match (colour, &f.rgb_path) {
-        _ if !opts.load_rgb => None,
-        (Some(c), _) => Some(c),
-        (None, Some(p)) => {
-            let c = load_rgb(p)?;
-            check_size(p, c.width, c.height)?;
-            Some(c)
-        }
-        (None, None) => None,
-    };
-    let alpha = match (&rgb, alpha) {
-        (Some(c), None) if opts.load_alpha => alpha_of(c),
-        (_, a) => a,
-    };
+    let rgb = colour.filter(|_| opts.load_rgb);
     let empty = edge.is_empty_of_edges(EMPTY_EDGE_THRESHOLD);
     let mut camera = Camera::new(intrinsics, f.pose);
     let (edge, rgb, alpha) = match opts.resolution {

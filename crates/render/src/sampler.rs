@@ -258,10 +258,6 @@ impl OccupancyGrid {
     }
 }
 
-fn dilate(data: &[f32], w: u32, h: u32, s: &BackProjection) -> Vec<bool> {
-    dilate_above(data, w, h, s.edge_threshold, s.dilate_px)
-}
-
 /// The pixels above `threshold`, dilated by a square max filter of radius `radius`.
 fn dilate_above(data: &[f32], w: u32, h: u32, threshold: f32, radius: u32) -> Vec<bool> {
     let (w, h, r) = (w as i64, h as i64, i64::from(radius));
@@ -323,7 +319,16 @@ fn dilated_masks(scene: &Scene, settings: &BackProjection) -> Vec<Vec<bool>> {
     scene
         .views
         .par_iter()
-        .map(|v| dilate(&v.edge.data, v.edge.width, v.edge.height, settings))
+        .map(|v| {
+            let e = &v.edge;
+            dilate_above(
+                &e.data,
+                e.width,
+                e.height,
+                settings.edge_threshold,
+                settings.dilate_px,
+            )
+        })
         .collect()
 }
 

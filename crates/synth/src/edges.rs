@@ -35,10 +35,7 @@ pub enum EdgeMode {
 pub fn detect_edges(view: &ViewRender) -> Vec<f32> {
     let (w, h) = (view.width as usize, view.height as usize);
     let px = &view.pixels;
-    let rgba: Vec<[f32; 4]> = px
-        .iter()
-        .map(|p| [p.color[0], p.color[1], p.color[2], p.alpha])
-        .collect();
+    let rgba = view.rgba();
     // The shipped maps imitate PiDiNet's: coarse colour thresholds.
     let det = EdgeDetector::coarse();
     let mut raw = gradient_response(w, h, &rgba, &det);

@@ -52,6 +52,14 @@ impl ViewRender {
             .collect()
     }
 
+    /// Linear RGBA in `[0, 1]`, not premultiplied, row-major (what nef-data's detector takes).
+    pub fn rgba(&self) -> Vec<[f32; 4]> {
+        self.pixels
+            .iter()
+            .map(|p| [p.color[0], p.color[1], p.color[2], p.alpha])
+            .collect()
+    }
+
     /// Depth in units of `scale` as 16-bit values, 0 on the background.
     pub fn depth16(&self, scale: f64) -> Vec<u16> {
         self.pixels
@@ -237,10 +245,12 @@ fn smooth_normals(mesh: &Mesh, normals: &[Vector3<f64>], min_cos: f64) -> Vec<Sm
                 .push(t as u32);
         }
     }
-    let area = |t: usize| {
-        let [a, b, c] = mesh.corners(t);
-        0.5 * (b - a).cross(&(c - a)).norm()
-    };
+    let area: Vec<f64> = (0..mesh.triangles.len())
+        .map(|t| {
+            let [a, b, c] = mesh.corners(t);
+            0.5 * (b - a).cross(&(c - a)).norm()
+        })
+        .collect();
     (0..mesh.triangles.len())
         .map(|t| {
             let corners = mesh.corners(t);
@@ -250,7 +260,7 @@ fn smooth_normals(mesh: &Mesh, normals: &[Vector3<f64>], min_cos: f64) -> Vec<Sm
                 for &u in at.get(&key(&p)).map_or(&[][..], Vec::as_slice) {
                     let nu = normals[u as usize];
                     if nu.dot(&n0) >= min_cos {
-                        sum += nu * area(u as usize);
+                        sum += nu * area[u as usize];
                     }
                 }
                 sum.try_normalize(0.0).unwrap_or(n0)

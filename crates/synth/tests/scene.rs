@@ -332,11 +332,7 @@ fn inner_edge_pixels(
     let img = nef_data::RgbImage {
         width: view.width,
         height: view.height,
-        data: view
-            .pixels
-            .iter()
-            .map(|p| [p.color[0], p.color[1], p.color[2], p.alpha])
-            .collect(),
+        data: view.rgba(),
     };
     let e = nef_data::detect_edges(&img, &nef_data::EdgeDetector::default());
     let opaque_around = |i: usize, j: usize| {
