@@ -21,7 +21,7 @@ use nef_curves::{
 use nef_eval::{Evaluation, GroundTruth, Protocols, evaluate_curves, load_ground_truth};
 
 fn reference_cloud(dir: &Path, frame: Frame) -> Vec<Point3<f64>> {
-    nef_cloud::read_ply(&dir.join("nef-reference/points_voxel256.ply"), frame)
+    nef_cloud::read_ply(dir.join("nef-reference/points_voxel256.ply"), frame)
         .expect("the reference cloud reads")
         .points
 }
@@ -50,7 +50,7 @@ fn fits_the_reference_cloud_better_than_the_original() {
     let Some(dir) = common::abc_object("00000006") else {
         return;
     };
-    let gt = load_ground_truth(&dir.join("gt"), None).expect("ground truth loads");
+    let gt = load_ground_truth(dir.join("gt"), None).expect("ground truth loads");
     for frame in [Frame::NefVoxel256, Frame::NefVoxel256Exact] {
         let points = reference_cloud(&dir, frame);
         assert_eq!(points.len(), 10_044);
@@ -157,7 +157,7 @@ fn ablation() {
     let Some(dir) = common::abc_object("00000006") else {
         return;
     };
-    let gt: GroundTruth = load_ground_truth(&dir.join("gt"), None).expect("ground truth loads");
+    let gt: GroundTruth = load_ground_truth(dir.join("gt"), None).expect("ground truth loads");
     let variants = std::env::var("FIT_VARIANTS").unwrap_or_else(|_| "default".into());
     let seeds: u64 = std::env::var("FIT_SEEDS")
         .ok()

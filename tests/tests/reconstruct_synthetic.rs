@@ -6,7 +6,7 @@ use std::path::Path;
 
 use nef_curves::CurveSet;
 use nef_eval::{GroundTruth, Protocols, evaluate_curves};
-use nef_pipeline::{PipelineError, ReconstructConfig, reconstruct};
+use nef_pipeline::{PipelineError, ReconstructConfig, ReconstructReport, reconstruct};
 use nef_synth::{RenderOptions, builtin_objects, generate};
 
 /// A fast setting for small scenes: short training, a 128^3 extraction grid.
@@ -40,7 +40,11 @@ fn reconstructs_a_box_and_its_outputs_parse_back() {
     let d = tempfile::tempdir().unwrap();
     let scene_dir = scene(d.path(), "box", 160, 24);
     let out = d.path().join("out");
-    let report = reconstruct(&scene_dir, &out, &small_config(), &mut |_| {}).unwrap();
+    let cfg = ReconstructConfig {
+        keep_field: true,
+        ..small_config()
+    };
+    let report = reconstruct(&scene_dir, &out, &cfg, &mut |_| {}).unwrap();
     // Every file is there and parses.
     for f in [
         "curves.json",
@@ -54,16 +58,22 @@ fn reconstructs_a_box_and_its_outputs_parse_back() {
     ] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
-    let curves = CurveSet::read_json(&out.join("curves.json")).unwrap();
+    let curves = CurveSet::read_json(out.join("curves.json")).unwrap();
     assert_eq!(curves.len(), report.counts.curves);
-    let cloud = nef_cloud::read_ply(&out.join("points.ply"), nef_cloud::Frame::World).unwrap();
+    let cloud = nef_cloud::read_ply(out.join("points.ply"), nef_cloud::Frame::World).unwrap();
     assert_eq!(cloud.len(), report.counts.points);
-    let rep: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
-    assert!(rep["seconds"]["total"].as_f64().unwrap() > 0.0);
+    // The report reads back typed, with the settings it ran with.
+    let rep = ReconstructReport::read(out.join("report.json")).unwrap();
+    assert_eq!(rep.version, nef_pipeline::REPORT_VERSION);
+    assert!(rep.seconds.total > 0.0);
+    assert_eq!(rep.counts, report.counts);
+    assert_eq!(rep.settings.train, cfg.train);
+    assert_eq!(rep.settings.fit, cfg.fit);
+    assert_eq!(rep.training.steps, 400);
     // The renders have a transparent background, so the default detects edges on them.
-    assert_eq!(rep["edge_maps"], "detected");
-    nef_field::load_density_field(&out.join("field.nef")).unwrap();
+    assert_eq!(rep.edge_maps, nef_data::EdgeOrigin::Detected);
+    let (_, meta) = nef_field::AnyField::load(out.join("field.nef")).unwrap();
+    assert_eq!(meta.step, 400);
     // No staging folder is left beside the output.
     let leftovers: Vec<_> = std::fs::read_dir(d.path())
         .unwrap()
@@ -74,7 +84,7 @@ fn reconstructs_a_box_and_its_outputs_parse_back() {
 
     // The box's 12 edges come back: scored against the exact GT curves.
     let gt =
-        GroundTruth::from_curves(&CurveSet::read_json(&scene_dir.join("gt/curves.json")).unwrap());
+        GroundTruth::from_curves(&CurveSet::read_json(scene_dir.join("gt/curves.json")).unwrap());
     let e = evaluate_curves(&curves, &gt, Protocols::Both);
     let strict = e.strict.unwrap();
     let nef = e.nef.unwrap();
@@ -119,7 +129,8 @@ fn bad_scenes_and_outputs_fail_cleanly() {
     let file = d.path().join("file");
     std::fs::write(&file, "x").unwrap();
     let e = reconstruct(&one, &file, &small_config(), &mut |_| {}).unwrap_err();
-    assert!(matches!(e, PipelineError::Output { .. }), "{e}");
+    assert!(matches!(e, PipelineError::Io(_)), "{e}");
+    assert!(e.to_string().contains("file"), "{e}");
     let leftovers: Vec<_> = std::fs::read_dir(d.path())
         .unwrap()
         .filter_map(Result::ok)

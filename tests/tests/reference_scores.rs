@@ -9,7 +9,7 @@ use nef_curves::CurveSet;
 use nef_eval::{GroundTruth, Protocols, evaluate_curves, evaluate_points, load_ground_truth};
 
 fn ground_truth(dir: &std::path::Path) -> GroundTruth {
-    load_ground_truth(&dir.join("gt"), None).expect("ground truth loads")
+    load_ground_truth(dir.join("gt"), None).expect("ground truth loads")
 }
 
 #[test]
@@ -20,7 +20,7 @@ fn stage2_cubics_match_the_reference() {
     let gt = ground_truth(&dir);
     assert_eq!(gt.nef.len(), 1014);
     let set = CurveSet::read_nef_record(
-        &dir.join("nef-reference/curves_stage2_cubic.json"),
+        dir.join("nef-reference/curves_stage2_cubic.json"),
         Frame::NefVoxel256,
     )
     .unwrap();
@@ -49,7 +49,7 @@ fn stage1_lines_match_the_reference() {
     };
     let gt = ground_truth(&dir);
     let set = CurveSet::read_nef_record(
-        &dir.join("nef-reference/curves_stage1_line.json"),
+        dir.join("nef-reference/curves_stage1_line.json"),
         Frame::NefVoxel256,
     )
     .unwrap();
@@ -69,7 +69,7 @@ fn point_cloud_matches_the_reference() {
     };
     let gt = ground_truth(&dir);
     let cloud = nef_cloud::read_ply(
-        &dir.join("nef-reference/points_voxel256.ply"),
+        dir.join("nef-reference/points_voxel256.ply"),
         Frame::NefVoxel256,
     )
     .unwrap();

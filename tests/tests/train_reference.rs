@@ -10,8 +10,9 @@ mod common;
 
 use nef_data::{LoadOptions, load_scene};
 use nef_eval::{Protocols, evaluate_points, load_ground_truth};
+use nef_field::FieldKind;
 use nef_points::{ExtractConfig, Method, extract};
-use nef_render::{TrainConfig, default_voxel_field, train};
+use nef_render::{TrainConfig, field_for_scene, train};
 
 #[test]
 fn voxel_field_beats_the_reference_point_cloud() {
@@ -23,14 +24,14 @@ fn voxel_field_beats_the_reference_point_cloud() {
         ..LoadOptions::default()
     };
     let scene = load_scene(&dir, &opts).unwrap();
-    let mut field = default_voxel_field(&scene).unwrap();
+    let mut field = field_for_scene(FieldKind::Voxel, &scene, 0).unwrap();
     // Two fixed work chunks: the same losses and points on any machine (this is what the
     // default gives on a 2-core machine).
     let config = TrainConfig {
         chunks: 2,
         ..TrainConfig::voxel()
     };
-    let report = train(&scene, &mut field, &config, |_| {}).unwrap();
+    let report = train(&scene, &mut field, &config, |_| {}).unwrap().report;
     eprintln!(
         "trained {} steps in {:.1} s ({:.0} rays/s), final loss {:?}",
         report.steps,
@@ -48,7 +49,7 @@ fn voxel_field_beats_the_reference_point_cloud() {
         .unwrap()
         .cloud
         .points;
-    let gt = load_ground_truth(&dir.join("gt"), None).unwrap();
+    let gt = load_ground_truth(dir.join("gt"), None).unwrap();
     let eval = evaluate_points(&points, &gt, Protocols::Both);
     let nef = eval.nef.unwrap();
     let strict = eval.strict.unwrap();

@@ -5,7 +5,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use anyhow::{Context, Result, bail};
-use serde_json::Value;
+use nef_pipeline::ReconstructReport;
+use nef_synth::SuiteScene;
+use serde::Serialize;
 
 use crate::{SuiteArg, cargo, run as run_cmd};
 
@@ -20,7 +22,16 @@ struct Job {
 /// One row of the table.
 struct Row {
     job: Job,
-    report: Value,
+    report: ReconstructReport,
+}
+
+/// One entry of `results.json`.
+#[derive(Serialize)]
+struct ResultEntry<'a> {
+    name: &'a str,
+    suite: &'a str,
+    line_only: bool,
+    report: &'a ReconstructReport,
 }
 
 const DOCS: &str = "docs/benchmarks.md";
@@ -80,21 +91,19 @@ pub fn run(
             );
             continue;
         }
-        let report: Value = serde_json::from_slice(&o.stdout)
+        let report: ReconstructReport = serde_json::from_slice(&o.stdout)
             .with_context(|| format!("parsing the report of {}", job.name))?;
         rows.push(Row { job, report });
     }
     let table = table(&rows);
     print!("{table}");
-    let results: Vec<Value> = rows
+    let results: Vec<ResultEntry<'_>> = rows
         .iter()
-        .map(|r| {
-            serde_json::json!({
-                "name": r.job.name,
-                "suite": r.job.suite,
-                "line_only": r.job.line_only,
-                "report": r.report,
-            })
+        .map(|r| ResultEntry {
+            name: &r.job.name,
+            suite: r.job.suite,
+            line_only: r.job.line_only,
+            report: &r.report,
         })
         .collect();
     let path = out.join("results.json");
@@ -118,14 +127,14 @@ fn synthetic_jobs(nef: &Path, filter: Option<&str>) -> Result<Vec<Job>> {
     if !o.status.success() {
         bail!("nef synth failed: {}", String::from_utf8_lossy(&o.stderr));
     }
-    let list: Vec<Value> = serde_json::from_slice(&o.stdout).context("parsing nef synth")?;
+    let list: Vec<SuiteScene> = serde_json::from_slice(&o.stdout).context("parsing nef synth")?;
     Ok(list
         .into_iter()
         .map(|v| Job {
-            name: v["name"].as_str().unwrap_or("?").to_string(),
+            name: v.name,
             suite: "synthetic",
-            line_only: v["line_only"].as_bool().unwrap_or(false),
-            dir: PathBuf::from(v["dir"].as_str().unwrap_or_default()),
+            line_only: v.line_only,
+            dir: v.dir,
         })
         .collect())
 }
@@ -160,32 +169,34 @@ fn abc_jobs(filter: Option<&str>) -> Result<Vec<Job>> {
         .collect())
 }
 
-fn num(v: &Value, path: &[&str]) -> Option<f64> {
-    let mut cur = v;
-    for p in path {
-        cur = cur.get(*p)?;
-    }
-    cur.as_f64()
+type Metric = fn(&ReconstructReport) -> Option<f64>;
+
+fn strict(r: &ReconstructReport) -> Option<&nef_eval::StrictMetrics> {
+    r.metrics.as_ref()?.strict.as_ref()
 }
 
-/// Columns: name, then these (JSON path, header, decimals).
-const COLUMNS: [(&[&str], &str, usize); 16] = [
-    (&["metrics", "strict", "accuracy"], "Acc", 2),
-    (&["metrics", "strict", "completeness"], "Comp", 2),
-    (&["metrics", "strict", "fscore_0.005"], "F@.005", 1),
-    (&["metrics", "strict", "fscore_0.01"], "F@.01", 1),
-    (&["metrics", "strict", "fscore_0.02"], "F@.02", 1),
-    (&["metrics", "nef", "chamfer"], "CD", 4),
-    (&["metrics", "nef", "precision"], "P", 3),
-    (&["metrics", "nef", "recall"], "R", 3),
-    (&["metrics", "nef", "fscore"], "F", 3),
-    (&["metrics", "nef", "iou"], "IoU", 3),
-    (&["counts", "curves"], "curves", 0),
-    (&["seconds", "train"], "t_train", 1),
-    (&["seconds", "extract"], "t_ext", 1),
-    (&["seconds", "fit"], "t_fit", 1),
-    (&["seconds", "total"], "t_all", 1),
-    (&["counts", "points"], "points", 0),
+fn nef(r: &ReconstructReport) -> Option<&nef_eval::NefMetrics> {
+    r.metrics.as_ref()?.nef.as_ref()
+}
+
+/// Columns: name, then these (header, decimals, value).
+const COLUMNS: [(&str, usize, Metric); 16] = [
+    ("Acc", 2, |r| strict(r).map(|m| m.accuracy)),
+    ("Comp", 2, |r| strict(r).map(|m| m.completeness)),
+    ("F@.005", 1, |r| strict(r)?.fscore(0.005)),
+    ("F@.01", 1, |r| strict(r)?.fscore(0.01)),
+    ("F@.02", 1, |r| strict(r)?.fscore(0.02)),
+    ("CD", 4, |r| nef(r).map(|m| m.chamfer)),
+    ("P", 3, |r| nef(r).map(|m| m.precision)),
+    ("R", 3, |r| nef(r).map(|m| m.recall)),
+    ("F", 3, |r| nef(r).map(|m| m.fscore)),
+    ("IoU", 3, |r| nef(r).map(|m| m.iou)),
+    ("curves", 0, |r| Some(r.counts.curves as f64)),
+    ("t_train", 1, |r| Some(r.seconds.train)),
+    ("t_ext", 1, |r| Some(r.seconds.extract)),
+    ("t_fit", 1, |r| Some(r.seconds.fit)),
+    ("t_all", 1, |r| Some(r.seconds.total)),
+    ("points", 0, |r| Some(r.counts.points as f64)),
 ];
 
 fn table(rows: &[Row]) -> String {
@@ -195,7 +206,7 @@ fn table(rows: &[Row]) -> String {
         "Strict protocol: accuracy / completeness x1000, F in percent; NEF protocol: CD, P, R, F, IoU at 0.02; times in seconds.\n"
     );
     let _ = write!(s, "| object | suite |");
-    for (_, h, _) in COLUMNS {
+    for (h, _, _) in COLUMNS {
         let _ = write!(s, " {h} |");
     }
     let _ = writeln!(s);
@@ -211,8 +222,8 @@ fn table(rows: &[Row]) -> String {
             r.job.suite.to_string()
         };
         let _ = write!(s, "| {} | {} |", r.job.name, tag);
-        for (p, _, d) in COLUMNS {
-            match num(&r.report, p) {
+        for (_, d, value) in COLUMNS {
+            match value(&r.report) {
                 Some(x) => {
                     let _ = write!(s, " {x:.d$} |");
                 }
@@ -241,8 +252,8 @@ fn table(rows: &[Row]) -> String {
             continue;
         }
         let _ = write!(s, "| **{label}** ({}) | |", sel.len());
-        for (p, _, d) in COLUMNS {
-            let vals: Vec<f64> = sel.iter().filter_map(|r| num(&r.report, p)).collect();
+        for (_, d, value) in COLUMNS {
+            let vals: Vec<f64> = sel.iter().filter_map(|r| value(&r.report)).collect();
             if vals.is_empty() {
                 let _ = write!(s, " - |");
             } else {

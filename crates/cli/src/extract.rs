@@ -1,6 +1,6 @@
 //! `nef extract`: edge points from a trained field checkpoint, as PLY.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
@@ -83,29 +83,6 @@ fn parse_bounds(s: &str) -> Result<Aabb, String> {
     Ok(b)
 }
 
-/// `meta.bounds` of a checkpoint: `[[x, y, z], [x, y, z]]` (min, max), when present.
-fn meta_bounds(meta: &serde_json::Value, path: &Path) -> Result<Option<Aabb>> {
-    let Some(b) = meta.get("bounds") else {
-        return Ok(None);
-    };
-    let corner = |c: &serde_json::Value| -> Option<Point3<f64>> {
-        let a = c.as_array().filter(|a| a.len() == 3)?;
-        Some(Point3::new(a[0].as_f64()?, a[1].as_f64()?, a[2].as_f64()?))
-    };
-    let corners = b
-        .as_array()
-        .filter(|a| a.len() == 2)
-        .and_then(|a| Some((corner(&a[0])?, corner(&a[1])?)));
-    let Some((lo, hi)) = corners else {
-        bail!(
-            "{}: meta.bounds must be [[x0, y0, z0], [x1, y1, z1]], found {b}",
-            path.display()
-        );
-    };
-    let bounds = Aabb::new(lo, hi).with_context(|| format!("{}: meta.bounds", path.display()))?;
-    Ok(Some(bounds))
-}
-
 pub fn run(args: &ExtractArgs, quiet: bool) -> Result<()> {
     let t0 = Instant::now();
     let mut cfg = ExtractConfig {
@@ -130,14 +107,14 @@ pub fn run(args: &ExtractArgs, quiet: bool) -> Result<()> {
     {
         bail!("output folder {} does not exist", dir.display());
     }
-    let (ckpt, field) = nef_field::load_density_field(&args.field)
+    let (field, meta) = nef_field::AnyField::load(&args.field)
         .with_context(|| format!("loading the field checkpoint {}", args.field.display()))?;
-    let bounds = match args.bounds {
+    let kind = field.spec().kind();
+    let bounds = match args.bounds.or(meta.bounds) {
         Some(b) => b,
-        None => meta_bounds(&ckpt.meta, &args.field)?
-            .map_or_else(|| Aabb::cube(DEFAULT_BOUNDS.0, DEFAULT_BOUNDS.1), Ok)?,
+        None => Aabb::cube(DEFAULT_BOUNDS.0, DEFAULT_BOUNDS.1)?,
     };
-    tracing::info!(kind = %ckpt.kind, "loaded {}", args.field.display());
+    tracing::info!(%kind, "loaded {}", args.field.display());
 
     let bar = if quiet || args.json {
         indicatif::ProgressBar::hidden()
@@ -155,7 +132,7 @@ pub fn run(args: &ExtractArgs, quiet: bool) -> Result<()> {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
     };
-    let out = nef_points::extract(field.as_ref(), &bounds, &cfg, Some(&progress));
+    let out = nef_points::extract(&field, &bounds, &cfg, Some(&progress));
     bar.finish_and_clear();
     let out = out.with_context(|| format!("extracting points from {}", args.field.display()))?;
     let encoding = if args.binary {
@@ -170,7 +147,7 @@ pub fn run(args: &ExtractArgs, quiet: bool) -> Result<()> {
         let v = serde_json::json!({
             "field": args.field,
             "output": args.output,
-            "kind": ckpt.kind,
+            "kind": kind,
             "bounds": [[bounds.min.x, bounds.min.y, bounds.min.z], [bounds.max.x, bounds.max.y, bounds.max.z]],
             "config": cfg,
             "stats": s,
@@ -216,15 +193,5 @@ mod tests {
         assert!(parse_bounds("0,0,0,1,x,1").unwrap_err().contains("not six"));
         assert!(parse_bounds("1,0,0,0,1,1").is_err());
         assert!(parse_bounds("0,0,0,1,1,0").unwrap_err().contains("x1 > x0"));
-    }
-
-    #[test]
-    fn meta_bounds_are_read_or_refused() {
-        let p = Path::new("f.nef");
-        let m = serde_json::json!({"bounds": [[0.0, 0.0, 0.0], [1.0, 1.0, 2.0]]});
-        assert_eq!(meta_bounds(&m, p).unwrap().unwrap().max.z, 2.0);
-        assert!(meta_bounds(&serde_json::json!({}), p).unwrap().is_none());
-        let e = meta_bounds(&serde_json::json!({"bounds": [1, 2]}), p).unwrap_err();
-        assert!(e.to_string().contains("f.nef"), "{e}");
     }
 }

@@ -7,7 +7,7 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use nef_cloud::Frame;
-use nef_curves::{FitConfig, FitProgress, FitStats, fit_with_progress};
+use nef_curves::{CurveFitter, FitConfig, FitProgress, FitStats, NefFitter};
 use serde::Serialize;
 
 #[derive(Debug, Args)]
@@ -97,7 +97,7 @@ pub fn run(args: &FitArgs, quiet: bool) -> Result<()> {
         }
         FitProgress::Cleanup => bar.set_message("clean-up"),
     };
-    let result = fit_with_progress(&cloud.points, &config, &mut on_progress);
+    let result = NefFitter::new(config).fit(&cloud.points, &mut on_progress);
     bar.finish_and_clear();
     let out = result.with_context(|| format!("fitting curves to {}", args.points.display()))?;
     if out.curves.is_empty() {

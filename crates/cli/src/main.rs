@@ -5,6 +5,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod common;
 mod eval;
 mod extract;
 mod fit;
@@ -18,10 +19,10 @@ mod train;
 #[command(name = "nef", version, about, long_about = None)]
 struct Cli {
     /// More log output (repeat for more); logs go to stderr. RUST_LOG overrides.
-    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    #[arg(short, long, action = clap::ArgAction::Count, global = true, help_heading = "Global options")]
     verbose: u8,
     /// Only errors on stderr.
-    #[arg(short, long, global = true)]
+    #[arg(short, long, global = true, help_heading = "Global options")]
     quiet: bool,
     #[command(subcommand)]
     command: Command,
@@ -79,30 +80,6 @@ fn main() -> ExitCode {
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE
-        }
-    }
-}
-
-/// Where the training edge maps come from (`--edges`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
-enum EdgesArg {
-    /// Detect them on the renders when the scene's colour images have a transparent
-    /// background (renders of an isolated object, as in ABC-NEF); otherwise read the maps.
-    #[default]
-    Auto,
-    /// Read the scene's edge-map files (PiDiNet's in ABC-NEF).
-    Files,
-    /// Always detect them on the colour images.
-    Detect,
-}
-
-impl EdgesArg {
-    fn maps(self) -> nef_data::EdgeMaps {
-        use nef_data::{EdgeDetector, EdgeMaps};
-        match self {
-            EdgesArg::Auto => EdgeMaps::Auto(EdgeDetector::default()),
-            EdgesArg::Files => EdgeMaps::Files,
-            EdgesArg::Detect => EdgeMaps::Detect(EdgeDetector::default()),
         }
     }
 }

@@ -8,69 +8,45 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use nef_pipeline::{ReconstructConfig, ReconstructReport, Stage, StageProgress};
 
+use crate::common::{SceneArgs, TrainingArgs};
+
 #[derive(Debug, Args)]
 pub struct ReconstructArgs {
-    /// Scene folder (ABC-NEF / NeRF layout or EMAP layout).
-    #[arg(long, value_name = "DIR")]
-    pub scene: PathBuf,
-    /// Output folder (curves.json, curves.obj, points.ply, previews, report.json).
+    #[command(flatten)]
+    pub scene: SceneArgs,
+    #[command(flatten)]
+    pub training: TrainingArgs,
+    /// Output folder (curves.json, curves.obj, points.ply, previews, train.json, report.json).
     #[arg(short, long, value_name = "OUT")]
     pub output: PathBuf,
-    /// Training steps (default: the fast field's recipe).
-    #[arg(long)]
-    pub steps: Option<u64>,
-    /// Training time budget in seconds, instead of a step count.
-    #[arg(long, conflicts_with = "steps")]
-    pub seconds: Option<f64>,
-    /// Width the edge maps are resized to for training.
-    #[arg(long, default_value_t = 400)]
-    pub resolution: u32,
-    /// Where the edge maps come from.
-    #[arg(long, value_enum, default_value_t = crate::EdgesArg::Auto)]
-    pub edges: crate::EdgesArg,
-    /// Seed of every random choice.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
     /// Ground-truth folder (default: SCENE/gt when present).
     #[arg(long, value_name = "DIR")]
     pub gt: Option<PathBuf>,
     /// Skip scoring even when there is ground truth.
     #[arg(long)]
     pub no_eval: bool,
+    /// Also write the trained field as OUT/field.nef (134 MB for the default voxel field),
+    /// for `nef extract`.
+    #[arg(long)]
+    pub keep_field: bool,
     /// Print report.json on stdout instead of a summary.
     #[arg(long)]
     pub json: bool,
 }
 
 fn config(args: &ReconstructArgs) -> Result<ReconstructConfig> {
-    if args.resolution == 0 {
-        bail!("--resolution must be at least 1 pixel");
-    }
-    if args.steps == Some(0) {
-        bail!("--steps must be at least 1");
-    }
-    if let Some(s) = args.seconds
-        && !(s.is_finite() && s > 0.0)
-    {
-        bail!("--seconds must be a positive number, got {s}");
-    }
-    let mut cfg = ReconstructConfig {
-        resolution: Some(args.resolution),
-        edges: args.edges.maps(),
+    args.scene.validate()?;
+    args.training.validate()?;
+    Ok(ReconstructConfig {
+        resolution: Some(args.scene.resolution),
+        edges: args.scene.edges.maps(),
+        field: args.training.field,
+        train: args.training.train_config(),
         gt_dir: args.gt.clone(),
         evaluate: !args.no_eval,
+        keep_field: args.keep_field,
         ..ReconstructConfig::default()
-    };
-    cfg.train.seed = args.seed;
-    if let Some(s) = args.steps {
-        cfg.train.steps = Some(s);
-        cfg.train.seconds = None;
-    }
-    if let Some(s) = args.seconds {
-        cfg.train.seconds = Some(s);
-        cfg.train.steps = None;
-    }
-    Ok(cfg)
+    })
 }
 
 /// Runs the pipeline with a progress bar over the stages.
@@ -116,8 +92,8 @@ pub fn run_pipeline(
 
 pub fn run(args: &ReconstructArgs, quiet: bool) -> Result<()> {
     let cfg = config(args)?;
-    let report = run_pipeline(&args.scene, &args.output, &cfg, quiet)
-        .with_context(|| format!("reconstructing {}", args.scene.display()))?;
+    let report = run_pipeline(&args.scene.scene, &args.output, &cfg, quiet)
+        .with_context(|| format!("reconstructing {}", args.scene.scene.display()))?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {

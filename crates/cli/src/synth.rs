@@ -41,11 +41,11 @@ pub fn run(args: &SynthArgs) -> Result<()> {
         if !args.json {
             println!("{}\t{}", e.spec.name, g.dir.display());
         }
-        out.push(serde_json::json!({
-            "name": e.spec.name,
-            "dir": g.dir,
-            "line_only": e.line_only,
-        }));
+        out.push(nef_synth::SuiteScene {
+            name: e.spec.name.clone(),
+            dir: g.dir,
+            line_only: e.line_only,
+        });
     }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&out)?);

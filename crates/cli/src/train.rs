@@ -2,131 +2,46 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, bail};
-use clap::{Args, ValueEnum};
-use nef_data::{EdgeMaps, LoadOptions, Scene, Split, load_scene};
-use nef_field::{HashGridConfig, HashGridField, NefMlp, NefMlpConfig};
+use anyhow::{Context, Result};
+use clap::Args;
+use nef_data::{LoadOptions, Scene, Split, load_scene};
+use nef_field::AnyField;
 use nef_render::{
-    Progress, SamplerConfig, TrainConfig, TrainReport, Trainable, build_sampler,
-    default_voxel_field, render_view, train, write_gray_png,
+    Progress, TrainReport, field_for_scene, render_sampler, render_view, train, write_gray_png,
 };
 
-/// Field kinds `nef train` can fit.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum FieldKind {
-    /// Dense voxel grid, coarse-to-fine 64^3 -> 256^3 (fast; the default).
-    Voxel,
-    /// Multi-resolution hash grid with a small MLP.
-    Hashgrid,
-    /// The paper's MLP (slow on a CPU: for comparison).
-    Mlp,
-}
+use crate::common::{EdgesArg, SceneArgs, TrainingArgs};
 
 #[derive(Debug, Args)]
-#[command(group(clap::ArgGroup::new("budget").args(["steps", "seconds"])))]
 pub struct TrainArgs {
-    /// Scene folder (ABC-NEF / NeRF layout or EMAP layout).
-    #[arg(long, value_name = "DIR")]
-    pub scene: PathBuf,
+    #[command(flatten)]
+    pub scene: SceneArgs,
+    #[command(flatten)]
+    pub training: TrainingArgs,
     /// Output folder: field.nef, train.json and PNG renders of a validation view.
     #[arg(short, long, value_name = "OUT")]
     pub output: PathBuf,
-    /// Which field to fit.
-    #[arg(long, value_enum, default_value_t = FieldKind::Voxel)]
-    pub field: FieldKind,
-    /// Number of training steps (default: the field's recipe).
-    #[arg(long)]
-    pub steps: Option<u64>,
-    /// Time budget in seconds, instead of a step count.
-    #[arg(long)]
-    pub seconds: Option<f64>,
-    /// Width the edge maps are resized to.
-    #[arg(long, default_value_t = 400)]
-    pub resolution: u32,
-    /// Where the edge maps come from.
-    #[arg(long, value_enum, default_value_t = crate::EdgesArg::Auto)]
-    pub edges: crate::EdgesArg,
-    /// Seed of every random choice.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
     /// Print the training report as JSON on stdout.
     #[arg(long)]
     pub json: bool,
 }
 
 pub fn run(args: &TrainArgs, quiet: bool) -> Result<()> {
-    if args.resolution == 0 {
-        bail!("--resolution must be at least 1 pixel");
-    }
-    if let Some(s) = args.seconds
-        && !(s.is_finite() && s > 0.0)
-    {
-        bail!("--seconds must be a positive number, got {s}");
-    }
-    if args.steps == Some(0) {
-        bail!("--steps must be at least 1");
-    }
+    args.scene.validate()?;
+    args.training.validate()?;
     let opts = LoadOptions {
-        resolution: Some(args.resolution),
-        edges: args.edges.maps(),
+        resolution: Some(args.scene.resolution),
+        edges: args.scene.edges.maps(),
         ..LoadOptions::default()
     };
-    let scene = load_scene(&args.scene, &opts)
-        .with_context(|| format!("loading the scene {}", args.scene.display()))?;
+    let scene = load_scene(&args.scene.scene, &opts)
+        .with_context(|| format!("loading the scene {}", args.scene.scene.display()))?;
     std::fs::create_dir_all(&args.output)
         .with_context(|| format!("creating the output folder {}", args.output.display()))?;
-    let b = &scene.bounds;
-    let (min, max) = (
-        [b.min.x as f32, b.min.y as f32, b.min.z as f32],
-        [b.max.x as f32, b.max.y as f32, b.max.z as f32],
-    );
-    let mut config = match args.field {
-        FieldKind::Voxel => TrainConfig::voxel(),
-        FieldKind::Hashgrid => TrainConfig {
-            lr: 1e-2,
-            lr_schedule: nef_render::LrSchedule::Exponential { final_ratio: 0.1 },
-            upsample: Vec::new(),
-            batch_rays: 2048,
-            ..TrainConfig::voxel()
-        },
-        FieldKind::Mlp => TrainConfig::reference_mlp(),
-    };
-    if args.steps.is_some() || args.seconds.is_some() {
-        config.steps = args.steps;
-        config.seconds = args.seconds;
-    }
-    config.seed = args.seed;
+    let mut config = args.training.train_config();
     config.checkpoint_path = Some(args.output.join("field.nef"));
-    match args.field {
-        FieldKind::Voxel => {
-            let mut f = default_voxel_field(&scene)?;
-            finish(&scene, &mut f, &config, args, quiet)
-        }
-        FieldKind::Hashgrid => {
-            let mut f = HashGridField::new(
-                HashGridConfig {
-                    min,
-                    max,
-                    ..HashGridConfig::default()
-                },
-                args.seed,
-            )?;
-            finish(&scene, &mut f, &config, args, quiet)
-        }
-        FieldKind::Mlp => {
-            let mut f = NefMlp::new(NefMlpConfig::paper(), args.seed)?;
-            finish(&scene, &mut f, &config, args, quiet)
-        }
-    }
-}
+    let mut field = field_for_scene(args.training.field, &scene, args.training.seed)?;
 
-fn finish<F: Trainable>(
-    scene: &Scene,
-    field: &mut F,
-    config: &TrainConfig,
-    args: &TrainArgs,
-    quiet: bool,
-) -> Result<()> {
     let bar = if quiet {
         indicatif::ProgressBar::hidden()
     } else {
@@ -138,7 +53,7 @@ fn finish<F: Trainable>(
         )
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
-    let report = train(scene, field, config, |p: &Progress| {
+    let trained = train(&scene, &mut field, &config, |p: &Progress| {
         bar.set_position((p.fraction * 1000.0) as u64);
         if p.step % 5 == 1 {
             bar.set_message(format!(
@@ -149,18 +64,20 @@ fn finish<F: Trainable>(
     })
     .context("training failed")?;
     bar.finish_and_clear();
+    let report = &trained.report;
     let json_path = args.output.join("train.json");
     report.write_json(&json_path)?;
+    let sampler = render_sampler(&config.sampler, trained.occupancy.clone(), 256);
     render_validation(
-        scene,
-        field,
-        config,
-        &report,
+        &scene,
+        &field,
+        report,
+        sampler.as_ref(),
         &args.output,
-        args.edges.maps(),
+        args.scene.edges,
     )?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        println!("{}", serde_json::to_string_pretty(report)?);
     } else {
         println!(
             "trained {} ({} parameters): {} steps in {:.1} s, {:.0} rays/s, final loss {:.5}",
@@ -182,13 +99,13 @@ fn finish<F: Trainable>(
 
 /// Renders the first validation view (or the first training view when the scene has no
 /// validation split): predicted edge map, depth map and the target.
-fn render_validation<F: Trainable>(
+fn render_validation(
     scene: &Scene,
-    field: &F,
-    config: &TrainConfig,
+    field: &AnyField,
     report: &TrainReport,
+    sampler: &dyn nef_render::Sampler,
     out: &Path,
-    edges: EdgeMaps,
+    edges: EdgesArg,
 ) -> Result<()> {
     let val = load_scene(
         &scene.root,
@@ -196,7 +113,7 @@ fn render_validation<F: Trainable>(
             resolution: scene.views.first().map(|v| v.edge.width),
             split: Split::Val,
             // The target shown is made the way the training maps were.
-            edges,
+            edges: edges.maps(),
             ..LoadOptions::default()
         },
     )
@@ -208,11 +125,6 @@ fn render_validation<F: Trainable>(
             .first()
             .context("the scene has no views to render")?,
     };
-    let sampler_cfg = match config.sampler {
-        SamplerConfig::Occupancy { .. } => config.sampler.clone(),
-        SamplerConfig::Stratified { .. } => SamplerConfig::Stratified { n: 256 },
-    };
-    let (sampler, _) = build_sampler(scene, &sampler_cfg);
     let r = render_view(
         field,
         report.beta,
@@ -220,7 +132,7 @@ fn render_validation<F: Trainable>(
         &scene.bounds,
         scene.near as f32,
         scene.far as f32,
-        sampler.as_ref(),
+        sampler,
     );
     r.write_pngs(out, "val_", scene.near as f32, scene.far as f32)?;
     write_gray_png(

@@ -4,7 +4,8 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use nef_field::{FieldCheckpoint, VoxelConfig, VoxelField};
+use nef_field::{CheckpointMeta, FieldCheckpoint, VoxelConfig, VoxelField};
+use nef_geometry::Aabb;
 
 fn nef(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_nef"))
@@ -19,7 +20,7 @@ fn stderr(o: &Output) -> String {
 
 /// A 33^3 voxel field over the unit cube whose density is a Gaussian tube (sigma 0.04)
 /// around the segment (0.2, 0.5, 0.5) -> (0.8, 0.5, 0.5); `peak` scales it (0 = empty).
-fn voxel_checkpoint(dir: &Path, peak: f32, meta: serde_json::Value) -> PathBuf {
+fn voxel_checkpoint(dir: &Path, peak: f32, bounds: Option<Aabb>) -> PathBuf {
     let mut f = VoxelField::new(VoxelConfig {
         resolution: 33,
         min: [0.0; 3],
@@ -38,18 +39,27 @@ fn voxel_checkpoint(dir: &Path, peak: f32, meta: serde_json::Value) -> PathBuf {
         *l = (e / (1.0 - e)).ln();
     }
     let path = dir.join("field.nef");
+    let meta = CheckpointMeta {
+        bounds,
+        ..CheckpointMeta::default()
+    };
     FieldCheckpoint::of(&f, meta).save(&path).unwrap();
     path
+}
+
+/// A checkpoint file with a hand-written JSON header and `n` zero parameters.
+fn raw_checkpoint(path: &Path, header: &str, n: usize) {
+    let mut bytes = b"NEFFIELD".to_vec();
+    bytes.extend_from_slice(&(header.len() as u64).to_le_bytes());
+    bytes.extend_from_slice(header.as_bytes());
+    bytes.extend(std::iter::repeat_n(0u8, 4 * n));
+    std::fs::write(path, bytes).unwrap();
 }
 
 #[test]
 fn extracts_the_edge_of_a_voxel_field_as_ply_and_json() {
     let d = tempfile::tempdir().unwrap();
-    let ckpt = voxel_checkpoint(
-        d.path(),
-        1.0,
-        serde_json::json!({"bounds": [[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]]}),
-    );
+    let ckpt = voxel_checkpoint(d.path(), 1.0, Some(Aabb::cube(0.0, 1.0).unwrap()));
     for method in ["threshold", "sobel", "canny", "log"] {
         let out = d.path().join(format!("{method}.ply"));
         let o = nef(&[
@@ -103,7 +113,7 @@ fn extracts_the_edge_of_a_voxel_field_as_ply_and_json() {
 #[test]
 fn an_empty_field_is_an_error_and_writes_nothing() {
     let d = tempfile::tempdir().unwrap();
-    let ckpt = voxel_checkpoint(d.path(), 0.0, serde_json::Value::Null);
+    let ckpt = voxel_checkpoint(d.path(), 0.0, None);
     let out = d.path().join("p.ply");
     let o = nef(&[
         "extract",
@@ -152,23 +162,30 @@ fn bad_inputs_fail_with_clear_messages() {
     );
     // A checkpoint of a kind nobody registered.
     let odd = d.path().join("odd.nef");
-    FieldCheckpoint {
-        kind: "quantum".into(),
-        config: serde_json::json!({}),
-        meta: serde_json::json!({}),
-        params: vec![],
-    }
-    .save(&odd)
-    .unwrap();
+    raw_checkpoint(
+        &odd,
+        r#"{"kind": "quantum", "config": {}, "num_params": 0}"#,
+        0,
+    );
     check(
         &["extract", "--field", odd.to_str().unwrap(), "-o", o],
-        &["unknown field kind", "quantum"],
+        &["odd.nef", "unknown variant", "quantum"],
     );
     // Bad meta bounds.
-    let ckpt = voxel_checkpoint(d.path(), 1.0, serde_json::json!({"bounds": [0, 1]}));
-    let c = ckpt.to_str().unwrap();
-    check(&["extract", "--field", c, "-o", o], &["meta.bounds"]);
-    let ckpt = voxel_checkpoint(d.path(), 1.0, serde_json::Value::Null);
+    let bad = d.path().join("bad_bounds.nef");
+    let cfg = r#"{"resolution": 2, "min": [0, 0, 0], "max": [1, 1, 1], "init_edge_logit": 0, "init_gray_logit": 0}"#;
+    raw_checkpoint(
+        &bad,
+        &format!(
+            r#"{{"kind": "voxel", "config": {cfg}, "num_params": 16, "meta": {{"bounds": [0, 1]}}}}"#
+        ),
+        16,
+    );
+    check(
+        &["extract", "--field", bad.to_str().unwrap(), "-o", o],
+        &["bad_bounds.nef", "header"],
+    );
+    let ckpt = voxel_checkpoint(d.path(), 1.0, None);
     let c = ckpt.to_str().unwrap();
     // Bad method, bounds and settings.
     check(

@@ -70,6 +70,15 @@ pub enum CloudError {
     },
 }
 
+impl From<nef_io::IoError> for CloudError {
+    fn from(e: nef_io::IoError) -> Self {
+        Self::Io {
+            path: e.path,
+            source: e.source,
+        }
+    }
+}
+
 impl CloudError {
     pub(crate) fn io(path: &Path, source: std::io::Error) -> Self {
         Self::Io {

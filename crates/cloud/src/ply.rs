@@ -13,7 +13,9 @@ use std::path::Path;
 
 use nalgebra::Point3;
 
-use crate::{CloudError, Frame, PointCloud, Property, write_atomic};
+use nef_io::write_atomic;
+
+use crate::{CloudError, Frame, PointCloud, Property};
 
 /// How a PLY file stores its data after the header.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
@@ -180,7 +182,8 @@ struct Header {
 /// PLY file (including data that ends early or goes on after the last
 /// element), [`CloudError::NonFinite`] if a point has a NaN or infinite
 /// coordinate.
-pub fn read_ply(path: &Path, frame: Frame) -> Result<PointCloud, CloudError> {
+pub fn read_ply(path: impl AsRef<Path>, frame: Frame) -> Result<PointCloud, CloudError> {
+    let path = path.as_ref();
     let file = File::open(path).map_err(|e| CloudError::io(path, e))?;
     read_ply_from(file, frame, path)
 }
@@ -652,7 +655,7 @@ impl<'a, R: Read> Body<'a, R> {
     }
 }
 
-/// Writes `cloud` as a PLY file, atomically (see [`write_atomic`]), with its
+/// Writes `cloud` as a PLY file, atomically (see [`nef_io::write_atomic`]), with its
 /// points converted from world to `frame`.
 ///
 /// Coordinates are written as `double`; each property as `float` when every
@@ -665,13 +668,14 @@ impl<'a, R: Read> Body<'a, R> {
 /// inconsistent cloud, [`CloudError::NonFinite`] for a NaN or infinite
 /// point, [`CloudError::Io`] if writing fails. No file is created on error.
 pub fn write_ply(
-    path: &Path,
+    path: impl AsRef<Path>,
     cloud: &PointCloud,
     frame: Frame,
     encoding: PlyEncoding,
 ) -> Result<(), CloudError> {
+    let path = path.as_ref();
     let prepared = Prepared::new(cloud, frame, path)?;
-    write_atomic(path, |w| prepared.write(w, encoding))
+    Ok(write_atomic(path, |w| prepared.write(w, encoding))?)
 }
 
 /// Writes `cloud` as PLY to any writer, like [`write_ply`] but not atomic;

@@ -9,9 +9,13 @@ use nef_cloud::CloudError;
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum CurveError {
-    /// An error from `nef-cloud` (for example from the atomic writer).
+    /// An error from `nef-cloud` (reading a PLY).
     #[error(transparent)]
     Cloud(#[from] CloudError),
+
+    /// Writing a file failed (the atomic writer).
+    #[error(transparent)]
+    Write(#[from] nef_io::IoError),
 
     /// Reading the file failed.
     #[error("{}: {source}", path.display())]

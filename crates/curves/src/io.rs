@@ -5,7 +5,8 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use nalgebra::Point3;
-use nef_cloud::{Frame, write_atomic};
+use nef_cloud::Frame;
+use nef_io::write_atomic;
 use serde::Deserialize;
 use serde::de::IgnoredAny;
 
@@ -181,7 +182,8 @@ impl CurveSet {
     /// # Errors
     /// As [`CurveSet::from_json_str`], plus [`CurveError::Io`] if the file
     /// cannot be read and [`CurveError::Empty`] if it holds no curves.
-    pub fn read_json(path: &Path) -> Result<Self, CurveError> {
+    pub fn read_json(path: impl AsRef<Path>) -> Result<Self, CurveError> {
+        let path = path.as_ref();
         let set = Self::from_json_str(&read_text(path)?, path)?;
         if set.is_empty() {
             return Err(CurveError::Empty {
@@ -241,7 +243,8 @@ impl CurveSet {
     /// # Errors
     /// [`CurveError::InvalidCurve`] / [`CurveError::InvalidJunction`] (naming
     /// `path`) for an invalid set, [`CurveError::Cloud`] if writing fails.
-    pub fn write_json(&self, path: &Path) -> Result<(), CurveError> {
+    pub fn write_json(&self, path: impl AsRef<Path>) -> Result<(), CurveError> {
+        let path = path.as_ref();
         self.validate_named(path)?;
         let text = self.to_json_string();
         write_atomic(path, |w| w.write_all(text.as_bytes()))?;
@@ -305,7 +308,8 @@ impl CurveSet {
     /// # Errors
     /// As [`CurveSet::from_nef_record_str`], plus [`CurveError::Io`] and
     /// [`CurveError::Empty`] for a file with no curves.
-    pub fn read_nef_record(path: &Path, frame: Frame) -> Result<Self, CurveError> {
+    pub fn read_nef_record(path: impl AsRef<Path>, frame: Frame) -> Result<Self, CurveError> {
+        let path = path.as_ref();
         let set = Self::from_nef_record_str(&read_text(path)?, frame, path)?;
         if set.is_empty() {
             return Err(CurveError::Empty {
@@ -324,7 +328,8 @@ impl CurveSet {
     /// [`CurveError::InvalidCurve`] naming `path` for a polyline (the format
     /// holds only lines and cubics) or an invalid curve,
     /// [`CurveError::Cloud`] if writing fails.
-    pub fn write_nef_record(&self, path: &Path, frame: Frame) -> Result<(), CurveError> {
+    pub fn write_nef_record(&self, path: impl AsRef<Path>, frame: Frame) -> Result<(), CurveError> {
+        let path = path.as_ref();
         self.validate_named(path)?;
         if let Some(i) = self
             .curves

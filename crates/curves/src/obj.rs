@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use nef_cloud::write_atomic;
+use nef_io::write_atomic;
 
 use crate::{Curve, CurveError, CurveSet};
 
@@ -16,7 +16,12 @@ impl CurveSet {
     /// [`CurveError::InvalidConfig`] when `samples_per_curve < 2`, the
     /// errors of [`CurveSet::validate`], and [`CurveError::Cloud`] when the
     /// file cannot be written.
-    pub fn write_obj(&self, path: &Path, samples_per_curve: usize) -> Result<(), CurveError> {
+    pub fn write_obj(
+        &self,
+        path: impl AsRef<Path>,
+        samples_per_curve: usize,
+    ) -> Result<(), CurveError> {
+        let path = path.as_ref();
         if samples_per_curve < 2 {
             return Err(CurveError::config(format!(
                 "an OBJ polyline needs at least 2 samples per curve, got {samples_per_curve}"
@@ -82,7 +87,7 @@ mod tests {
             Point3::new(f64::NAN, 0.0, 0.0),
             Point3::origin(),
         )]);
-        assert!(bad.write_obj(&dir.path().join("bad.obj"), 4).is_err());
+        assert!(bad.write_obj(dir.path().join("bad.obj"), 4).is_err());
         assert!(!dir.path().join("bad.obj").exists());
     }
 }

@@ -250,12 +250,10 @@ fn writers_refuse_invalid_sets_and_leave_no_file() {
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
     // A missing folder is an I/O error from the atomic writer.
     let e = sample_set()
-        .write_json(&dir.path().join("no/dir/x.json"))
+        .write_json(dir.path().join("no/dir/x.json"))
         .unwrap_err();
-    assert!(
-        matches!(e, CurveError::Cloud(nef_cloud::CloudError::Io { .. })),
-        "{e}"
-    );
+    assert!(matches!(e, CurveError::Write(_)), "{e}");
+    assert!(e.to_string().contains("x.json"), "{e}");
 }
 
 #[test]

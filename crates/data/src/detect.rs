@@ -12,6 +12,7 @@
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::DataError;
 use crate::images::{EdgeMap, RgbImage};
 
 /// How a colour channel's step across a pixel is measured.
@@ -94,10 +95,37 @@ pub fn detect_edges(img: &RgbImage, det: &EdgeDetector) -> EdgeMap {
     }
 }
 
+/// [`detect_edges`] with one more cue: `cue` (row-major, one value in `[0, 1]` per pixel,
+/// for example a depth-discontinuity response of a renderer that knows depth) joins the
+/// colour and alpha steps, by maximum, before the final blur.
+///
+/// # Errors
+/// [`DataError::InvalidArgument`] when `cue` does not have one value per pixel.
+pub fn detect_edges_with_cue(
+    img: &RgbImage,
+    det: &EdgeDetector,
+    cue: &[f32],
+) -> Result<EdgeMap, DataError> {
+    let (w, h) = (img.width as usize, img.height as usize);
+    if cue.len() != w * h {
+        return Err(DataError::InvalidArgument {
+            detail: format!("the edge cue has {} values for a {w}x{h} image", cue.len()),
+        });
+    }
+    let mut raw = gradient_response(w, h, &img.data, det);
+    for (r, &c) in raw.iter_mut().zip(cue) {
+        *r = r.max(c.clamp(0.0, 1.0));
+    }
+    Ok(EdgeMap {
+        width: img.width,
+        height: img.height,
+        data: finish_response(&raw, w, h, det.gain),
+    })
+}
+
 /// The per-pixel response of [`detect_edges`] before the blur: `rgba` is row-major,
-/// `w * h` long, not premultiplied. For detectors that add other cues (e.g. depth) before
-/// [`finish_response`].
-pub fn gradient_response(w: usize, h: usize, rgba: &[[f32; 4]], det: &EdgeDetector) -> Vec<f32> {
+/// `w * h` long, not premultiplied.
+fn gradient_response(w: usize, h: usize, rgba: &[[f32; 4]], det: &EdgeDetector) -> Vec<f32> {
     let mut raw = vec![0.0f32; w * h];
     if w == 0 || h == 0 || rgba.len() != w * h {
         return raw;
@@ -182,7 +210,7 @@ fn excess_steps(
 
 /// The last step of [`detect_edges`]: a separable `[1 2 1] / 4` blur with clamped borders,
 /// then `gain`, clamped to `[0, 1]`.
-pub fn finish_response(raw: &[f32], w: usize, h: usize, gain: f32) -> Vec<f32> {
+fn finish_response(raw: &[f32], w: usize, h: usize, gain: f32) -> Vec<f32> {
     if w == 0 || h == 0 || raw.len() != w * h {
         return raw.to_vec();
     }
@@ -212,7 +240,7 @@ fn blur121(plane: &[f32], w: usize, h: usize, vertical: bool) -> Vec<f32> {
 }
 
 /// Hermite smoothstep of `v` from `lo` (0) to `hi` (1).
-pub fn smoothstep(lo: f32, hi: f32, v: f32) -> f32 {
+pub(crate) fn smoothstep(lo: f32, hi: f32, v: f32) -> f32 {
     let t = ((v - lo) / (hi - lo)).clamp(0.0, 1.0);
     t * t * (3.0 - 2.0 * t)
 }

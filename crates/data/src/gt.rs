@@ -110,7 +110,11 @@ pub enum GroundTruthSource {
 ///
 /// `id` picks the object when the folder holds several; by default it is taken from the
 /// feature file's name (the part before the first `_`).
-pub fn load_ground_truth(dir: &Path, id: Option<&str>) -> Result<GroundTruthSource, DataError> {
+pub fn load_ground_truth(
+    dir: impl AsRef<Path>,
+    id: Option<&str>,
+) -> Result<GroundTruthSource, DataError> {
+    let dir = dir.as_ref();
     if !dir.is_dir() {
         return Err(DataError::MissingFolder {
             path: dir.to_path_buf(),
@@ -137,7 +141,11 @@ pub fn load_ground_truth(dir: &Path, id: Option<&str>) -> Result<GroundTruthSour
 }
 
 /// Loads the ABC ground truth (mesh + features + stats) from `dir`.
-pub fn load_abc_ground_truth(dir: &Path, id: Option<&str>) -> Result<AbcGroundTruth, DataError> {
+pub fn load_abc_ground_truth(
+    dir: impl AsRef<Path>,
+    id: Option<&str>,
+) -> Result<AbcGroundTruth, DataError> {
+    let dir = dir.as_ref();
     let features =
         find_by_pattern(dir, "_features_", "yml")?.ok_or_else(|| DataError::MissingFile {
             path: dir.join("*_features_*.yml"),
@@ -260,7 +268,8 @@ fn read_stats(path: &Path, id: &str) -> Result<Normalization, DataError> {
 }
 
 /// Reads the `v x y z` lines of a Wavefront OBJ file.
-pub fn read_obj_vertices(path: &Path) -> Result<Vec<Point3<f64>>, DataError> {
+pub fn read_obj_vertices(path: impl AsRef<Path>) -> Result<Vec<Point3<f64>>, DataError> {
+    let path = path.as_ref();
     let text = fs::read_to_string(path).map_err(|source| DataError::Io {
         path: path.to_path_buf(),
         source,

@@ -104,7 +104,8 @@ impl EdgeMap {
     }
 
     /// Writes an 8-bit grey PNG (`round(255 v)`, values clamped to `[0, 1]`).
-    pub fn to_png(&self, path: &Path) -> Result<(), DataError> {
+    pub fn to_png(&self, path: impl AsRef<Path>) -> Result<(), DataError> {
+        let path = path.as_ref();
         let bytes: Vec<u8> = self
             .data
             .iter()
@@ -197,7 +198,8 @@ fn decode(path: &Path) -> Result<DynamicImage, DataError> {
 
 /// Loads an edge map: 8- or 16-bit grey (alpha ignored), or RGB/RGBA converted to Rec. 709
 /// luma with alpha ignored (edge detectors sometimes save RGBA with an arbitrary alpha).
-pub fn load_edge_map(path: &Path) -> Result<EdgeMap, DataError> {
+pub fn load_edge_map(path: impl AsRef<Path>) -> Result<EdgeMap, DataError> {
+    let path = path.as_ref();
     let img = decode(path)?;
     let (width, height) = (img.width(), img.height());
     let data = if img.color().has_color() {
@@ -217,7 +219,8 @@ pub fn load_edge_map(path: &Path) -> Result<EdgeMap, DataError> {
 }
 
 /// Loads a colour image as RGBA in `[0, 1]` (grey is replicated, missing alpha becomes 1).
-pub fn load_rgb(path: &Path) -> Result<RgbImage, DataError> {
+pub fn load_rgb(path: impl AsRef<Path>) -> Result<RgbImage, DataError> {
+    let path = path.as_ref();
     let img = decode(path)?;
     let (width, height) = (img.width(), img.height());
     let data = img.to_rgba32f().pixels().map(|p| p.0).collect();
@@ -243,7 +246,8 @@ pub fn alpha_of(img: &RgbImage) -> Option<EdgeMap> {
 
 /// Reads only the alpha channel of a colour image (see [`alpha_of`]); `None` when the image
 /// has no alpha channel or is opaque everywhere.
-pub fn load_alpha(path: &Path) -> Result<Option<EdgeMap>, DataError> {
+pub fn load_alpha(path: impl AsRef<Path>) -> Result<Option<EdgeMap>, DataError> {
+    let path = path.as_ref();
     let img = decode(path)?;
     if !img.color().has_alpha() {
         return Ok(None);

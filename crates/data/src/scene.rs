@@ -2,14 +2,16 @@
 
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Matrix3, Matrix4};
-use nef_geometry::{Aabb, Camera, Intrinsics, Pose};
+use nalgebra::Matrix4;
+use nef_geometry::{Aabb, Camera, Intrinsics};
 use rayon::prelude::*;
 
+use crate::DataError;
 use crate::detect::{EdgeDetector, detect_edges};
+use crate::frames::{CENTRE_TOLERANCE_PX, CameraSpec, FrameSpec};
 use crate::images::{EdgeMap, RgbImage, alpha_of, load_alpha, load_edge_map, load_rgb};
-use crate::json::JsonMatrix;
-use crate::{DataError, emap, nerf};
+use crate::layouts::{self, Layout};
+use crate::options::{EdgeMaps, EdgeOrigin, LoadOptions};
 
 /// An edge map counts as empty when every pixel is below this value.
 pub const EMPTY_EDGE_THRESHOLD: f32 = 0.01;
@@ -32,89 +34,6 @@ pub struct View {
     /// Where the edge map was read from: the edge-map file, or the colour image it was
     /// detected on.
     pub edge_path: PathBuf,
-}
-
-/// On-disk scene layout.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum Layout {
-    /// ABC-NEF / NeRF-synthetic: `transforms_{train,val}.json`, OpenGL camera-to-world.
-    NerfBlender,
-    /// EMAP: `meta_data.json`, OpenCV camera-to-world, `color/` and `edge_*/` folders.
-    Emap,
-}
-
-/// Which edge detector's maps to read (EMAP only; the NeRF layout has one set of maps).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
-pub enum EdgeSource {
-    /// `edge_PidiNet/`.
-    #[default]
-    PidiNet,
-    /// `edge_DexiNed/`.
-    DexiNed,
-}
-
-impl EdgeSource {
-    /// The EMAP folder name of this source.
-    pub fn folder(self) -> &'static str {
-        match self {
-            EdgeSource::PidiNet => "edge_PidiNet",
-            EdgeSource::DexiNed => "edge_DexiNed",
-        }
-    }
-}
-
-/// Where the views' edge maps come from.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub enum EdgeMaps {
-    /// The edge-map files the scene ships (PiDiNet's in ABC-NEF).
-    #[default]
-    Files,
-    /// Our detector on the colour images ([`detect_edges`]); every view needs one.
-    Detect(EdgeDetector),
-    /// [`EdgeMaps::Detect`] when every view has a colour image and the first one has a
-    /// transparent background (a render of an isolated object, where the detector is
-    /// exact); otherwise [`EdgeMaps::Files`], as for photographs.
-    Auto(EdgeDetector),
-}
-
-/// Which edge maps a loaded scene ended up with.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum EdgeOrigin {
-    /// Read from the scene's edge-map files.
-    #[default]
-    Files,
-    /// Detected on the colour images.
-    Detected,
-}
-
-/// Which views to load.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
-pub enum Split {
-    /// Training views.
-    #[default]
-    Train,
-    /// Held-out views (NeRF layout only).
-    Val,
-}
-
-/// How to load a scene.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct LoadOptions {
-    /// Target width in pixels; the height scales by the same factor (rounded). `None` keeps
-    /// the native size.
-    pub resolution: Option<u32>,
-    /// Edge maps to read in the EMAP layout.
-    pub edge_source: EdgeSource,
-    /// Read the edge maps or detect them on the colour images.
-    pub edges: EdgeMaps,
-    /// Also load the colour images.
-    pub load_rgb: bool,
-    /// Also read the object masks from the colour images' alpha where those images exist
-    /// (a missing image only means no mask; a corrupt one is an error).
-    pub load_alpha: bool,
-    /// Training or validation views.
-    pub split: Split,
 }
 
 /// A loaded scene: views in file order, plus the region and depth range to reconstruct in.
@@ -155,7 +74,8 @@ impl Scene {
 /// [`Layout::NerfBlender`], otherwise `meta_data.json` means [`Layout::Emap`].
 ///
 /// Images are decoded in parallel; views keep the order of the JSON frames.
-pub fn load_scene(dir: &Path, opts: &LoadOptions) -> Result<Scene, DataError> {
+pub fn load_scene(dir: impl AsRef<Path>, opts: &LoadOptions) -> Result<Scene, DataError> {
+    let dir = dir.as_ref();
     if !dir.is_dir() {
         return Err(DataError::MissingFolder {
             path: dir.to_path_buf(),
@@ -166,11 +86,8 @@ pub fn load_scene(dir: &Path, opts: &LoadOptions) -> Result<Scene, DataError> {
             detail: "resolution must be at least 1 pixel".into(),
         });
     }
-    let layout = detect_layout(dir)?;
-    let parsed = match layout {
-        Layout::NerfBlender => nerf::parse(dir, opts)?,
-        Layout::Emap => emap::parse(dir, opts)?,
-    };
+    let layout = layouts::detect(dir)?;
+    let parsed = layouts::parse(layout, dir, opts)?;
     if parsed.frames.is_empty() {
         return Err(DataError::NoFrames {
             path: parsed.json_path,
@@ -244,60 +161,6 @@ fn edge_detector(
         }
     }
 }
-
-fn detect_layout(dir: &Path) -> Result<Layout, DataError> {
-    if dir.join(nerf::TRAIN_JSON).is_file() {
-        Ok(Layout::NerfBlender)
-    } else if dir.join(emap::META_JSON).is_file() {
-        Ok(Layout::Emap)
-    } else {
-        Err(DataError::UnknownLayout {
-            dir: dir.to_path_buf(),
-        })
-    }
-}
-
-/// A layout's camera file, validated, before any image is read.
-#[derive(Debug)]
-pub(crate) struct Parsed {
-    pub json_path: PathBuf,
-    pub frames: Vec<FrameSpec>,
-    pub bounds: Aabb,
-    pub near: f64,
-    pub far: f64,
-    pub world_to_gt: Option<Matrix4<f64>>,
-}
-
-/// One frame: where its images are and what is known of its camera.
-#[derive(Debug)]
-pub(crate) struct FrameSpec {
-    pub index: usize,
-    pub edge_path: PathBuf,
-    /// Where the frame's colour image is expected (it may not exist).
-    pub rgb_path: PathBuf,
-    pub pose: Pose,
-    pub camera: CameraSpec,
-}
-
-/// Intrinsics as the file gives them; the image size is only known once it is decoded.
-#[derive(Debug)]
-pub(crate) enum CameraSpec {
-    /// OpenCV K without an image size (NeRF `camera_intrinsics`): the principal point must
-    /// lie within [`CENTRE_TOLERANCE_PX`] of the image centre.
-    CentredK(Matrix3<f64>),
-    /// NeRF `camera_angle_x`.
-    FovX(f64),
-    /// OpenCV K with the image size the file states (EMAP).
-    SizedK {
-        k: Matrix3<f64>,
-        width: u32,
-        height: u32,
-    },
-}
-
-/// How far (px) a NeRF principal point may sit from the image centre before the image is
-/// judged not to belong to the intrinsics.
-pub(crate) const CENTRE_TOLERANCE_PX: f64 = 2.0;
 
 fn load_view(
     f: &FrameSpec,
@@ -419,36 +282,4 @@ fn load_view(
         },
         empty,
     ))
-}
-
-/// Validates a `[[min], [max]]` box from a JSON file.
-pub(crate) fn parse_aabb(v: &JsonMatrix, key: &str, path: &Path) -> Result<Aabb, DataError> {
-    let m = crate::json::to_matrix::<2, 3>(v, key, path)?;
-    let corner = |r: usize| nalgebra::Point3::new(m[(r, 0)], m[(r, 1)], m[(r, 2)]);
-    Aabb::new(corner(0), corner(1)).map_err(|e| DataError::Invalid {
-        path: path.to_path_buf(),
-        detail: format!("{key}: {e}"),
-    })
-}
-
-/// Validates a near/far pair from a JSON file.
-pub(crate) fn check_near_far(near: f64, far: f64, path: &Path) -> Result<(f64, f64), DataError> {
-    if !(near.is_finite() && far.is_finite()) || near < 0.0 || near >= far {
-        return Err(DataError::Invalid {
-            path: path.to_path_buf(),
-            detail: format!("need finite 0 <= near < far, got near = {near}, far = {far}"),
-        });
-    }
-    Ok((near, far))
-}
-
-/// The file name of a path from a JSON file, as a path segment (drops folder prefixes).
-pub(crate) fn file_name_of(p: &str, path: &Path, frame: usize) -> Result<PathBuf, DataError> {
-    Path::new(p)
-        .file_name()
-        .map(PathBuf::from)
-        .ok_or_else(|| DataError::Invalid {
-            path: path.to_path_buf(),
-            detail: format!("frame {frame}: {p:?} has no file name"),
-        })
 }

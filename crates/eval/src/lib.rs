@@ -1,33 +1,5 @@
-//! # nef-eval
-//!
-//! The two evaluation protocols of 3D parametric edge reconstruction, for curve sets and for
-//! raw point clouds:
-//!
-//! - the **NEF protocol** (NEF, CVPR 2023, its Table 1): 500 uniform-t samples per curve,
-//!   averaged on a voxel grid of size 1/64; chamfer distance, precision, recall, F-score and
-//!   IoU at 0.02 against the raw sharp-curve mesh vertices;
-//! - the **strict protocol** (EMAP, CVPR 2024, and later work): curves sampled every 0.005 of
-//!   arc length, averaged on a 256³ grid over \[-1, 1\]³; accuracy and completeness (×1000)
-//!   and precision / recall / F / IoU (percent) at 0.005, 0.01 and 0.02 against the GT
-//!   polylines densely resampled in CAD units.
-//!
-//! Nearest neighbours come from a k-d tree ([`NearestIndex`]), queried in parallel.
-//!
-//! ```
-//! use nalgebra::Point3;
-//! use nef_curves::{Curve, CurveSet};
-//! use nef_eval::{GroundTruth, evaluate_curves, Protocols};
-//!
-//! // Ground truth: one straight edge of length 0.5.
-//! let edge = Curve::Line { start: Point3::new(0.0, 0.0, 0.0), end: Point3::new(0.5, 0.0, 0.0) };
-//! let gt = GroundTruth::from_curves(&CurveSet::new(vec![edge.clone()]));
-//! // A prediction equal to the truth scores perfectly on both protocols.
-//! let report = evaluate_curves(&CurveSet::new(vec![edge]), &gt, Protocols::Both);
-//! let nef = report.nef.unwrap();
-//! assert!(nef.fscore > 0.999 && nef.chamfer < 0.01);
-//! let strict = report.strict.unwrap();
-//! assert!(strict.fscore(0.005).unwrap() > 99.0);
-//! ```
+#![doc = include_str!("../README.md")]
+#![warn(missing_docs)]
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -39,8 +11,8 @@ use nef_cloud::Frame;
 use nef_curves::CurveSet;
 use nef_data::gt::{AbcGroundTruth, GroundTruthSource};
 use rayon::prelude::*;
-use serde::Serialize;
 use serde::ser::SerializeMap;
+use serde::{Deserialize, Serialize};
 
 /// Errors of the evaluation crate.
 #[derive(Debug, thiserror::Error)]
@@ -64,7 +36,11 @@ pub enum EvalError {
 
 /// Loads the ground truth of a scene from its GT folder (ABC files, our curve JSON, or a
 /// world-frame point file) into both protocols' point sets.
-pub fn load_ground_truth(gt_dir: &Path, id: Option<&str>) -> Result<GroundTruth, EvalError> {
+pub fn load_ground_truth(
+    gt_dir: impl AsRef<Path>,
+    id: Option<&str>,
+) -> Result<GroundTruth, EvalError> {
+    let gt_dir = gt_dir.as_ref();
     let gt = match nef_data::gt::load_ground_truth(gt_dir, id)? {
         GroundTruthSource::Abc(abc) => GroundTruth::from_abc(&abc),
         GroundTruthSource::Curves(path) => GroundTruth::from_curves(&CurveSet::read_json(&path)?),
@@ -304,7 +280,7 @@ pub fn sample_curves_strict(set: &CurveSet) -> Vec<Point3<f64>> {
 }
 
 /// Scores of the NEF protocol (fractions; distances in world units).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct NefMetrics {
     /// Mean pred->GT plus mean GT->pred nearest distance.
     pub chamfer: f64,
@@ -392,6 +368,53 @@ impl Serialize for StrictMetrics {
     }
 }
 
+/// Reads the flat keys back (every `*_T` key group becomes one threshold; a `null`, which is
+/// how JSON writes NaN, reads as NaN).
+impl<'de> Deserialize<'de> for StrictMetrics {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        use serde::de::Error;
+        let map = std::collections::BTreeMap::<String, Option<f64>>::deserialize(d)?;
+        let get = |k: &str| -> Result<f64, D::Error> {
+            match map.get(k) {
+                Some(v) => Ok(v.unwrap_or(f64::NAN)),
+                None => Err(D::Error::missing_field("strict metric key")),
+            }
+        };
+        let count = |k: &str| -> Result<usize, D::Error> {
+            let v = get(k)?;
+            if v.is_finite() && v >= 0.0 && v.fract() == 0.0 {
+                Ok(v as usize)
+            } else {
+                Err(D::Error::custom(format!("{k} must be a count, got {v}")))
+            }
+        };
+        let mut thresholds: Vec<ThresholdMetrics> = Vec::new();
+        for key in map.keys() {
+            let Some(t) = key.strip_prefix("fscore_") else {
+                continue;
+            };
+            let threshold: f64 = t
+                .parse()
+                .map_err(|_| D::Error::custom(format!("bad threshold in key {key:?}")))?;
+            thresholds.push(ThresholdMetrics {
+                threshold,
+                precision: get(&format!("precision_{t}"))?,
+                recall: get(&format!("recall_{t}"))?,
+                fscore: get(key)?,
+                iou: get(&format!("iou_{t}"))?,
+            });
+        }
+        thresholds.sort_by(|a, b| a.threshold.total_cmp(&b.threshold));
+        Ok(StrictMetrics {
+            accuracy: get("accuracy")?,
+            completeness: get("completeness")?,
+            thresholds,
+            n_pred: count("n_pred")?,
+            n_gt: count("n_gt")?,
+        })
+    }
+}
+
 /// `0.005` -> `"0.005"`, `0.01` -> `"0.01"`.
 pub fn format_threshold(t: f64) -> String {
     let s = format!("{t:.6}");
@@ -400,13 +423,13 @@ pub fn format_threshold(t: f64) -> String {
 }
 
 /// The result of evaluating one prediction.
-#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Evaluation {
     /// NEF protocol scores, when run.
-    #[serde(skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub nef: Option<NefMetrics>,
     /// Strict protocol scores, when run.
-    #[serde(skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub strict: Option<StrictMetrics>,
 }
 
@@ -728,5 +751,15 @@ mod tests {
             assert!(v.get(k).is_some(), "{k} missing in {v}");
         }
         assert_eq!(v["fscore_0.005"], 100.0);
+        // The flat keys read back into the same metrics, and a whole evaluation too.
+        let back: StrictMetrics = serde_json::from_value(v).unwrap();
+        assert_eq!(back, m);
+        let e = Evaluation {
+            nef: Some(nef_metrics(&[p(0.0, 0.0, 0.0)], &[p(0.1, 0.0, 0.0)])),
+            strict: Some(m),
+        };
+        let text = serde_json::to_string(&e).unwrap();
+        assert_eq!(serde_json::from_str::<Evaluation>(&text).unwrap(), e);
+        assert!(serde_json::from_str::<StrictMetrics>(r#"{"accuracy": 1}"#).is_err());
     }
 }

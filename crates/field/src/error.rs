@@ -28,7 +28,13 @@ pub enum FieldError {
         /// What is wrong.
         detail: String,
     },
-    /// Writing through the atomic writer failed.
-    #[error(transparent)]
-    Cloud(#[from] nef_cloud::CloudError),
+}
+
+impl From<nef_io::IoError> for FieldError {
+    fn from(e: nef_io::IoError) -> Self {
+        Self::Io {
+            path: e.path,
+            source: e.source,
+        }
+    }
 }

@@ -1,11 +1,12 @@
 //! The `Field` trait and the checkpoint format shared by every field.
 
 use std::io::Read;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
+use nef_geometry::Aabb;
 use serde::{Deserialize, Serialize};
 
-use crate::FieldError;
+use crate::{FieldError, FieldSpec, SpecField};
 
 /// An edge-density field with flat `f32` parameters.
 ///
@@ -17,9 +18,6 @@ use crate::FieldError;
 pub trait Field: Send + Sync {
     /// Per-batch activations kept for the backward pass.
     type Tape: Send + Default;
-
-    /// A short name of the field kind (`"mlp"`, `"hashgrid"`, `"voxel"`), stored in checkpoints.
-    fn kind(&self) -> &'static str;
 
     /// The flat parameter vector.
     fn params(&self) -> &[f32];
@@ -50,9 +48,6 @@ pub trait Field: Send + Sync {
     /// Edge density only (point extraction, occupancy updates); no tape.
     fn edge_density(&self, positions: &[[f32; 3]], edge: &mut [f32]);
 
-    /// The configuration needed to rebuild the field, stored in checkpoints.
-    fn config_json(&self) -> serde_json::Value;
-
     /// Appends to `out` the indices of the parameters whose gradient the batch recorded in
     /// `tape` can make non-zero (duplicates allowed), for a sparse optimiser step
     /// ([`crate::Adam::step_sparse`]). The default appends nothing, meaning "dense: step every
@@ -62,18 +57,39 @@ pub trait Field: Send + Sync {
     }
 }
 
-/// A saved field: kind, configuration and parameters.
+/// The version of the checkpoint header this build writes. Version 1 (no `version` key)
+/// had the same layout with untyped metadata; it is still read.
+pub const CHECKPOINT_VERSION: u32 = 2;
+
+/// What a checkpoint records beside the field: the training state that is not part of the
+/// field, and where it was trained. Every key is optional on reading.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct CheckpointMeta {
+    /// Training steps taken.
+    #[serde(default)]
+    pub step: u64,
+    /// The renderer's density scale `beta` (edge fields).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub beta: Option<f32>,
+    /// The scene box the field was trained in (world frame).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bounds: Option<Aabb>,
+    /// The scene folder.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scene: Option<PathBuf>,
+}
+
+/// A saved field: its kind and settings, metadata and parameters.
 ///
 /// File layout: the bytes `NEFFIELD`, a little-endian `u64` header length, the JSON header
-/// (`{"kind", "config", "num_params", "meta"}`), then the parameters as little-endian `f32`.
+/// (`{"version", "kind", "config", "num_params", "meta"}`), then the parameters as
+/// little-endian `f32`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FieldCheckpoint {
-    /// The field kind.
-    pub kind: String,
-    /// The field's configuration.
-    pub config: serde_json::Value,
-    /// Free-form metadata (training step, scene bounds, ...).
-    pub meta: serde_json::Value,
+    /// The field kind and its configuration.
+    pub spec: FieldSpec,
+    /// Training state and provenance.
+    pub meta: CheckpointMeta,
     /// The parameters.
     pub params: Vec<f32>,
 }
@@ -82,29 +98,35 @@ const MAGIC: &[u8; 8] = b"NEFFIELD";
 
 #[derive(Serialize, Deserialize)]
 struct Header {
-    kind: String,
-    config: serde_json::Value,
+    #[serde(default = "legacy_version")]
+    version: u32,
+    #[serde(flatten)]
+    spec: FieldSpec,
     #[serde(default)]
-    meta: serde_json::Value,
+    meta: CheckpointMeta,
     num_params: usize,
+}
+
+fn legacy_version() -> u32 {
+    1
 }
 
 impl FieldCheckpoint {
     /// Captures a field's state.
-    pub fn of<F: Field + ?Sized>(field: &F, meta: serde_json::Value) -> Self {
+    pub fn of<F: SpecField + ?Sized>(field: &F, meta: CheckpointMeta) -> Self {
         Self {
-            kind: field.kind().to_string(),
-            config: field.config_json(),
+            spec: field.spec(),
             meta,
             params: field.params().to_vec(),
         }
     }
 
     /// Writes the checkpoint atomically.
-    pub fn save(&self, path: &Path) -> Result<(), FieldError> {
+    pub fn save(&self, path: impl AsRef<Path>) -> Result<(), FieldError> {
+        let path = path.as_ref();
         let header = serde_json::to_vec(&Header {
-            kind: self.kind.clone(),
-            config: self.config.clone(),
+            version: CHECKPOINT_VERSION,
+            spec: self.spec.clone(),
             meta: self.meta.clone(),
             num_params: self.params.len(),
         })
@@ -112,7 +134,7 @@ impl FieldCheckpoint {
             path: path.to_path_buf(),
             detail: e.to_string(),
         })?;
-        nef_cloud::write_atomic(path, |w| {
+        nef_io::write_atomic(path, |w| {
             w.write_all(MAGIC)?;
             w.write_all(&(header.len() as u64).to_le_bytes())?;
             w.write_all(&header)?;
@@ -126,7 +148,8 @@ impl FieldCheckpoint {
     }
 
     /// Reads a checkpoint, checking its structure and that every parameter is finite.
-    pub fn load(path: &Path) -> Result<Self, FieldError> {
+    pub fn load(path: impl AsRef<Path>) -> Result<Self, FieldError> {
+        let path = path.as_ref();
         let io = |source| FieldError::Io {
             path: path.to_path_buf(),
             source,
@@ -154,13 +177,30 @@ impl FieldCheckpoint {
             .map_err(|_| bad("truncated header".into()))?;
         let header: Header =
             serde_json::from_slice(&header).map_err(|e| bad(format!("header: {e}")))?;
-        let mut body = Vec::new();
-        f.read_to_end(&mut body).map_err(io)?;
-        if body.len() != header.num_params * 4 {
+        if header.version > CHECKPOINT_VERSION {
             return Err(bad(format!(
-                "expected {} parameters ({} bytes), found {} bytes",
+                "header version {} is newer than this build reads ({CHECKPOINT_VERSION})",
+                header.version
+            )));
+        }
+        let want = header
+            .num_params
+            .checked_mul(4)
+            .ok_or_else(|| bad(format!("{} parameters is implausible", header.num_params)))?;
+        let size = f.metadata().map_err(io)?.len();
+        let body_len = size.saturating_sub(16 + len);
+        if body_len != want as u64 {
+            return Err(bad(format!(
+                "expected {} parameters ({want} bytes), found {body_len} bytes",
+                header.num_params
+            )));
+        }
+        let mut body = Vec::with_capacity(want);
+        f.read_to_end(&mut body).map_err(io)?;
+        if body.len() != want {
+            return Err(bad(format!(
+                "expected {} parameters ({want} bytes), found {} bytes",
                 header.num_params,
-                header.num_params * 4,
                 body.len()
             )));
         }
@@ -172,8 +212,7 @@ impl FieldCheckpoint {
             return Err(bad(format!("parameter {i} is not finite")));
         }
         Ok(Self {
-            kind: header.kind,
-            config: header.config,
+            spec: header.spec,
             meta: header.meta,
             params,
         })
@@ -202,10 +241,17 @@ mod tests {
         let d = tempfile::tempdir().unwrap();
         let p = d.path().join("f.nef");
         let c = FieldCheckpoint {
-            kind: "test".into(),
-            config: serde_json::json!({"n": 3}),
-            meta: serde_json::json!({"step": 7}),
-            params: vec![1.0, -2.5, 3.25],
+            spec: FieldSpec::Voxel(crate::VoxelConfig {
+                resolution: 2,
+                ..Default::default()
+            }),
+            meta: CheckpointMeta {
+                step: 7,
+                beta: Some(0.1),
+                bounds: Some(Aabb::cube(0.0, 1.0).unwrap()),
+                scene: Some("scene".into()),
+            },
+            params: (0..16).map(|i| i as f32 * 0.5).collect(),
         };
         c.save(&p).unwrap();
         assert_eq!(FieldCheckpoint::load(&p).unwrap(), c);
@@ -213,7 +259,26 @@ mod tests {
         let bytes = std::fs::read(&p).unwrap();
         std::fs::write(&p, &bytes[..bytes.len() - 2]).unwrap();
         let e = FieldCheckpoint::load(&p).unwrap_err().to_string();
-        assert!(e.contains("f.nef") && e.contains("expected 3"), "{e}");
+        assert!(e.contains("f.nef") && e.contains("expected 16"), "{e}");
+        // A header that claims far more parameters than the file holds is refused before
+        // anything that size is allocated.
+        let header = br#"{"kind":"voxel","config":{"resolution":2,"min":[0,0,0],"max":[1,1,1],"init_edge_logit":0,"init_gray_logit":0},"num_params":4611686018427387904}"#;
+        let mut f = b"NEFFIELD".to_vec();
+        f.extend_from_slice(&(header.len() as u64).to_le_bytes());
+        f.extend_from_slice(header);
+        std::fs::write(&p, &f).unwrap();
+        let e = FieldCheckpoint::load(&p).unwrap_err().to_string();
+        assert!(e.contains("implausible") || e.contains("expected"), "{e}");
+        // A version-1 header (untyped metadata, bounds as two corners) still reads.
+        let header = br#"{"kind":"voxel","config":{"resolution":2,"min":[0,0,0],"max":[1,1,1],"init_edge_logit":0,"init_gray_logit":0},"num_params":16,"meta":{"step":3,"beta":0.5,"bounds":[[0,0,0],[1,1,2]],"scene":"s"}}"#;
+        let mut f = b"NEFFIELD".to_vec();
+        f.extend_from_slice(&(header.len() as u64).to_le_bytes());
+        f.extend_from_slice(header);
+        f.extend_from_slice(&[0u8; 64]);
+        std::fs::write(&p, &f).unwrap();
+        let old = FieldCheckpoint::load(&p).unwrap();
+        assert_eq!(old.meta.step, 3);
+        assert_eq!(old.meta.bounds.unwrap().max.z, 2.0);
         // Wrong magic.
         std::fs::write(&p, b"NOTAFIELD-------").unwrap();
         assert!(

@@ -337,9 +337,6 @@ mod tests {
 
     impl Field for Toy {
         type Tape = ToyTape;
-        fn kind(&self) -> &'static str {
-            "toy"
-        }
         fn params(&self) -> &[f32] {
             &self.p
         }
@@ -375,9 +372,6 @@ mod tests {
             for (i, x) in pos.iter().enumerate() {
                 edge[i] = sigmoid(self.p[0] * x[0]);
             }
-        }
-        fn config_json(&self) -> serde_json::Value {
-            serde_json::Value::Null
         }
     }
 

@@ -14,8 +14,6 @@
 //! unique indices for [`crate::Adam::step_sparse`], so a step costs in proportion to the
 //! samples, not to the table.
 
-use std::path::Path;
-
 use faer::Accum;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
@@ -24,7 +22,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::encoding::FrequencyEncoding;
 use crate::layers::{Block, Linear, relu, relu_backward, sigmoid_backward, sigmoid_slice};
-use crate::{Field, FieldCheckpoint, FieldError};
+use crate::{Field, FieldError};
 
 /// The spatial-hash primes of Instant-NGP (the first is 1: coherent along x).
 const PRIMES: [u32; 3] = [1, 2_654_435_761, 805_459_861];
@@ -195,33 +193,6 @@ impl HashGridField {
         for l in f.mlp_layers() {
             l.init(&mut f.params, &mut rng);
         }
-        Ok(f)
-    }
-
-    /// Rebuilds a field from a checkpoint of kind `"hashgrid"` (`path` only names the file in
-    /// errors).
-    pub fn from_checkpoint(ckpt: &FieldCheckpoint, path: &Path) -> Result<Self, FieldError> {
-        let bad = |detail: String| FieldError::BadCheckpoint {
-            path: path.to_path_buf(),
-            detail,
-        };
-        if ckpt.kind != "hashgrid" {
-            return Err(bad(format!(
-                "expected field kind \"hashgrid\", found {:?}",
-                ckpt.kind
-            )));
-        }
-        let config: HashGridConfig = serde_json::from_value(ckpt.config.clone())
-            .map_err(|e| bad(format!("hashgrid config: {e}")))?;
-        let mut f = Self::layout(config).map_err(|e| bad(e.to_string()))?;
-        if ckpt.params.len() != f.params.len() {
-            return Err(bad(format!(
-                "hashgrid config needs {} parameters, checkpoint has {}",
-                f.params.len(),
-                ckpt.params.len()
-            )));
-        }
-        f.params.copy_from_slice(&ckpt.params);
         Ok(f)
     }
 
@@ -451,12 +422,14 @@ impl HashGridField {
     }
 }
 
+impl crate::SpecField for HashGridField {
+    fn spec(&self) -> crate::FieldSpec {
+        crate::FieldSpec::Hashgrid(self.config.clone())
+    }
+}
+
 impl Field for HashGridField {
     type Tape = HashGridTape;
-
-    fn kind(&self) -> &'static str {
-        "hashgrid"
-    }
 
     fn params(&self) -> &[f32] {
         &self.params
@@ -586,10 +559,6 @@ impl Field for HashGridField {
                 || (Vec::new(), Vec::new()),
                 |(enc, hidden), (pos, e)| self.density_chunk(pos, e, enc, hidden),
             );
-    }
-
-    fn config_json(&self) -> serde_json::Value {
-        serde_json::to_value(&self.config).unwrap_or(serde_json::Value::Null)
     }
 
     /// Every table parameter of the 8 corners on every level of every sample, then all MLP
@@ -923,26 +892,26 @@ mod tests {
         assert!(e.iter().zip(&e2).all(|(a, b)| (a - b).abs() < 1e-6));
         let d = tempfile::tempdir().unwrap();
         let path = d.path().join("hg.nef");
-        FieldCheckpoint::of(&f, serde_json::Value::Null)
+        crate::FieldCheckpoint::of(&f, crate::CheckpointMeta::default())
             .save(&path)
             .unwrap();
-        let ckpt = FieldCheckpoint::load(&path).unwrap();
-        let r = HashGridField::from_checkpoint(&ckpt, &path).unwrap();
+        let ckpt = crate::FieldCheckpoint::load(&path).unwrap();
+        let (r, _) = crate::AnyField::load(&path).unwrap();
+        assert!(matches!(r, crate::AnyField::Hashgrid(_)));
         let mut e3 = vec![0.0; n];
-        r.edge_density(&pos, &mut e3);
-        assert_eq!(e2, e3);
-        let (_, boxed) = crate::load_density_field(&path).unwrap();
-        boxed.density(&pos, &mut e3);
+        crate::EdgeDensity::density(&r, &pos, &mut e3);
         assert_eq!(e2, e3);
         let mut short = ckpt.clone();
         short.params.truncate(10);
-        let e = HashGridField::from_checkpoint(&short, &path)
+        let e = crate::AnyField::from_checkpoint(&short, &path)
             .unwrap_err()
             .to_string();
         assert!(e.contains("hg.nef") && e.contains("parameters"), "{e}");
         let mut badcfg = ckpt;
-        badcfg.config["max"] = serde_json::json!([-1.0, 1.0, 1.0]);
-        let e = HashGridField::from_checkpoint(&badcfg, &path)
+        if let crate::FieldSpec::Hashgrid(c) = &mut badcfg.spec {
+            c.max = [-1.0, 1.0, 1.0];
+        }
+        let e = crate::AnyField::from_checkpoint(&badcfg, &path)
             .unwrap_err()
             .to_string();
         assert!(e.contains("box"), "{e}");

@@ -1,8 +1,6 @@
 //! The paper-faithful NEF network: frequency encodings, an 8 x 256 ReLU trunk with a skip, an
 //! edge-density head, and a view-dependent gray path.
 
-use std::path::Path;
-
 use faer::Accum;
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
@@ -11,7 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::encoding::FrequencyEncoding;
 use crate::layers::{Block, Linear, relu, relu_backward, sigmoid_backward, sigmoid_slice};
-use crate::{Field, FieldCheckpoint, FieldError};
+use crate::{Field, FieldError};
 
 /// Samples per tile: forward and backward run all layers on one tile at a time so that a
 /// layer's input, output and weights (3 x 512 KB at width 256) stay in L2.
@@ -134,33 +132,6 @@ impl NefMlp {
             Ok(f) => f,
             Err(e) => unreachable!("the paper config is valid: {e}"),
         }
-    }
-
-    /// Rebuilds a network from a checkpoint of kind `"mlp"` (`path` only names the file in
-    /// errors).
-    pub fn from_checkpoint(ckpt: &FieldCheckpoint, path: &Path) -> Result<Self, FieldError> {
-        let bad = |detail: String| FieldError::BadCheckpoint {
-            path: path.to_path_buf(),
-            detail,
-        };
-        if ckpt.kind != "mlp" {
-            return Err(bad(format!(
-                "expected field kind \"mlp\", found {:?}",
-                ckpt.kind
-            )));
-        }
-        let config: NefMlpConfig = serde_json::from_value(ckpt.config.clone())
-            .map_err(|e| bad(format!("mlp config: {e}")))?;
-        let mut f = Self::layout(config).map_err(|e| bad(e.to_string()))?;
-        if ckpt.params.len() != f.params.len() {
-            return Err(bad(format!(
-                "mlp config needs {} parameters, checkpoint has {}",
-                f.params.len(),
-                ckpt.params.len()
-            )));
-        }
-        f.params.copy_from_slice(&ckpt.params);
-        Ok(f)
     }
 
     fn layout(config: NefMlpConfig) -> Result<Self, FieldError> {
@@ -357,12 +328,14 @@ impl NefMlp {
     }
 }
 
+impl crate::SpecField for NefMlp {
+    fn spec(&self) -> crate::FieldSpec {
+        crate::FieldSpec::Mlp(self.config.clone())
+    }
+}
+
 impl Field for NefMlp {
     type Tape = NefMlpTape;
-
-    fn kind(&self) -> &'static str {
-        "mlp"
-    }
 
     fn params(&self) -> &[f32] {
         &self.params
@@ -458,10 +431,6 @@ impl Field for NefMlp {
                 || [Vec::new(), Vec::new(), Vec::new()],
                 |bufs, (pos, e)| self.density_chunk(pos, e, bufs),
             );
-    }
-
-    fn config_json(&self) -> serde_json::Value {
-        serde_json::to_value(&self.config).unwrap_or(serde_json::Value::Null)
     }
 }
 
@@ -647,37 +616,36 @@ mod tests {
         let f = NefMlp::new(small(), 9).unwrap();
         let d = tempfile::tempdir().unwrap();
         let path = d.path().join("mlp.nef");
-        FieldCheckpoint::of(&f, serde_json::json!({"step": 1}))
-            .save(&path)
-            .unwrap();
-        let ckpt = FieldCheckpoint::load(&path).unwrap();
-        let g = NefMlp::from_checkpoint(&ckpt, &path).unwrap();
+        let meta = crate::CheckpointMeta {
+            step: 1,
+            ..Default::default()
+        };
+        crate::FieldCheckpoint::of(&f, meta).save(&path).unwrap();
+        let ckpt = crate::FieldCheckpoint::load(&path).unwrap();
+        let Ok((crate::AnyField::Mlp(g), m)) = crate::AnyField::load(&path) else {
+            panic!("not an mlp");
+        };
+        assert_eq!(m.step, 1);
         assert_eq!(g.config(), f.config());
         let pos = [[0.1, 0.2, 0.3], [0.9, 0.5, 0.4]];
         let (mut a, mut b) = ([0.0; 2], [0.0; 2]);
         f.edge_density(&pos, &mut a);
         g.edge_density(&pos, &mut b);
         assert_eq!(a, b);
-        // Through the registry too.
-        let (_, boxed) = crate::load_density_field(&path).unwrap();
-        let mut c = [0.0; 2];
-        boxed.density(&pos, &mut c);
-        assert_eq!(a, c);
         // Wrong parameter count and bad config are rejected with the file name.
         let mut short = ckpt.clone();
         short.params.pop();
-        let e = NefMlp::from_checkpoint(&short, &path)
+        let e = crate::AnyField::from_checkpoint(&short, &path)
             .unwrap_err()
             .to_string();
         assert!(e.contains("mlp.nef") && e.contains("parameters"), "{e}");
-        let mut badcfg = ckpt.clone();
-        badcfg.config["skips"] = serde_json::json!([0]);
-        let e = NefMlp::from_checkpoint(&badcfg, &path)
+        let mut badcfg = ckpt;
+        if let crate::FieldSpec::Mlp(c) = &mut badcfg.spec {
+            c.skips = vec![0];
+        }
+        let e = crate::AnyField::from_checkpoint(&badcfg, &path)
             .unwrap_err()
             .to_string();
         assert!(e.contains("skip"), "{e}");
-        let mut kind = ckpt;
-        kind.kind = "hashgrid".into();
-        assert!(NefMlp::from_checkpoint(&kind, &path).is_err());
     }
 }

@@ -9,7 +9,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::{Field, FieldCheckpoint, FieldError};
+use crate::{Field, FieldError};
 
 /// The configuration of a [`VoxelField`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -110,32 +110,6 @@ impl VoxelField {
             params,
             scale,
         }
-    }
-
-    /// Rebuilds a field from a checkpoint of kind `"voxel"`; `path` is only for messages.
-    pub fn from_checkpoint(
-        ckpt: &FieldCheckpoint,
-        path: &std::path::Path,
-    ) -> Result<Self, FieldError> {
-        let bad = |detail: String| FieldError::BadCheckpoint {
-            path: path.to_path_buf(),
-            detail,
-        };
-        if ckpt.kind != "voxel" {
-            return Err(bad(format!("kind {:?} is not \"voxel\"", ckpt.kind)));
-        }
-        let config: VoxelConfig = serde_json::from_value(ckpt.config.clone())
-            .map_err(|e| bad(format!("voxel config: {e}")))?;
-        config.validate().map_err(|e| bad(e.to_string()))?;
-        let want = 2 * config.resolution.pow(3);
-        if ckpt.params.len() != want {
-            return Err(bad(format!(
-                "a {}^3 voxel grid has {want} parameters, the checkpoint holds {}",
-                config.resolution,
-                ckpt.params.len()
-            )));
-        }
-        Ok(Self::from_parts(config, ckpt.params.clone()))
     }
 
     /// The configuration.
@@ -319,12 +293,14 @@ fn corner_weights(f: [f32; 3]) -> [f32; 8] {
     })
 }
 
+impl crate::SpecField for VoxelField {
+    fn spec(&self) -> crate::FieldSpec {
+        crate::FieldSpec::Voxel(self.config)
+    }
+}
+
 impl Field for VoxelField {
     type Tape = VoxelTape;
-
-    fn kind(&self) -> &'static str {
-        "voxel"
-    }
 
     fn params(&self) -> &[f32] {
         &self.params
@@ -379,10 +355,6 @@ impl Field for VoxelField {
             self.eval(&mut s, false);
             *e = s.edge;
         }
-    }
-
-    fn config_json(&self) -> serde_json::Value {
-        serde_json::to_value(self.config).unwrap_or(serde_json::Value::Null)
     }
 
     fn touched(&self, tape: &VoxelTape, out: &mut Vec<u32>) {
@@ -510,12 +482,15 @@ mod tests {
     #[test]
     fn checkpoint_round_trip_and_bad_config() {
         let f = random_field(3, 6);
-        let ck = FieldCheckpoint::of(&f, serde_json::Value::Null);
-        let g = VoxelField::from_checkpoint(&ck, std::path::Path::new("x.nef")).unwrap();
+        let ck = crate::FieldCheckpoint::of(&f, crate::CheckpointMeta::default());
+        let path = std::path::Path::new("x.nef");
+        let Ok(crate::AnyField::Voxel(g)) = crate::AnyField::from_checkpoint(&ck, path) else {
+            panic!("not a voxel field");
+        };
         assert_eq!(g.params, f.params);
         let mut short = ck.clone();
         short.params.pop();
-        let e = VoxelField::from_checkpoint(&short, std::path::Path::new("x.nef"))
+        let e = crate::AnyField::from_checkpoint(&short, path)
             .unwrap_err()
             .to_string();
         assert!(e.contains("x.nef") && e.contains("54"), "{e}");

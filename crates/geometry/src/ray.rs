@@ -44,22 +44,29 @@ pub struct Aabb {
     pub max: Point3<f64>,
 }
 
+/// `{"min": [x, y, z], "max": [x, y, z]}`; also read as `[[x, y, z], [x, y, z]]` (the form
+/// older checkpoints and scene files use).
 #[derive(Serialize, Deserialize)]
-struct AabbRepr {
-    min: [f64; 3],
-    max: [f64; 3],
+#[serde(untagged)]
+enum AabbRepr {
+    Named { min: [f64; 3], max: [f64; 3] },
+    Corners([[f64; 3]; 2]),
 }
 
 impl TryFrom<AabbRepr> for Aabb {
     type Error = GeometryError;
     fn try_from(r: AabbRepr) -> Result<Self, Self::Error> {
-        Aabb::new(Point3::from(r.min), Point3::from(r.max))
+        let (min, max) = match r {
+            AabbRepr::Named { min, max } => (min, max),
+            AabbRepr::Corners([min, max]) => (min, max),
+        };
+        Aabb::new(Point3::from(min), Point3::from(max))
     }
 }
 
 impl From<Aabb> for AabbRepr {
     fn from(b: Aabb) -> Self {
-        AabbRepr {
+        AabbRepr::Named {
             min: b.min.coords.into(),
             max: b.max.coords.into(),
         }

@@ -4,12 +4,12 @@ use std::fmt;
 use std::str::FromStr;
 
 use nef_geometry::{Aabb, Point3};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::PointsError;
 
 /// How voxels are selected as edge points.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Method {
     /// Keep voxels whose density exceeds [`ExtractConfig::density_threshold`] (the original
@@ -90,7 +90,7 @@ pub const DEFAULT_MEMORY_BUDGET: u64 = 2 << 30;
 pub const DEFAULT_BATCH: usize = 4096;
 
 /// Sub-voxel refinement settings (see [`crate::refine`]).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct RefineConfig {
     /// Newton iterations at most.
     pub iterations: usize,
@@ -115,7 +115,7 @@ impl Default for RefineConfig {
 }
 
 /// Every setting of an extraction. `Default` gives the documented defaults.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ExtractConfig {
     /// The detector.
     pub method: Method,

@@ -7,10 +7,10 @@ use nef_cloud::PointCloud;
 use nef_field::EdgeDensity;
 use nef_geometry::{Aabb, Point3};
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::grid::{eval_slab, gaussian_kernel, smooth_xy, smooth_z};
-use crate::refine::{densities_at, refine_points, thin_points};
+use crate::refine::{densities_at, refine_points, thin_by_priority};
 use crate::stencil::{Neighbourhood, ridge_test};
 use crate::{ExtractConfig, Grid, Method, PointsError};
 
@@ -22,7 +22,7 @@ struct Candidate {
 }
 
 /// Counts and timings of one extraction.
-#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct ExtractStats {
     /// The detector.
     pub method: String,
@@ -168,7 +168,7 @@ pub fn extract(
     }
     let mut density = densities_at(field, &points, cfg.batch);
     if cfg.thin > 0.0 {
-        let keep = thin_points(&points, &density, cfg.thin * grid.cell);
+        let keep = thin_by_priority(&points, &density, cfg.thin * grid.cell);
         stats.removed_by_thinning = points.len() - keep.len();
         points = keep.iter().map(|&i| points[i]).collect();
         density = keep.iter().map(|&i| density[i]).collect();

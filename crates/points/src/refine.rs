@@ -199,7 +199,7 @@ pub fn densities_at(field: &dyn EdgeDensity, points: &[Point3<f64>], batch: usiz
 
 /// Greedy thinning: visits points by decreasing `priority` and keeps a point only if no
 /// kept point lies within `radius`. Returns the kept indices in ascending order.
-pub fn thin_points(points: &[Point3<f64>], priority: &[f32], radius: f64) -> Vec<usize> {
+pub fn thin_by_priority(points: &[Point3<f64>], priority: &[f32], radius: f64) -> Vec<usize> {
     if radius.is_nan() || radius <= 0.0 {
         return (0..points.len()).collect();
     }
@@ -294,7 +294,7 @@ mod tests {
             Point3::new(0.05, 0.0, 0.0),
             Point3::new(1.0, 0.0, 0.0),
         ];
-        assert_eq!(thin_points(&pts, &[0.5, 0.9, 0.1], 0.1), vec![1, 2]);
-        assert_eq!(thin_points(&pts, &[0.5, 0.9, 0.1], 0.0), vec![0, 1, 2]);
+        assert_eq!(thin_by_priority(&pts, &[0.5, 0.9, 0.1], 0.1), vec![1, 2]);
+        assert_eq!(thin_by_priority(&pts, &[0.5, 0.9, 0.1], 0.0), vec![0, 1, 2]);
     }
 }

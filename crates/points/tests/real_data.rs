@@ -96,8 +96,8 @@ fn an_ideal_field_of_object_6_scores_near_the_floor() {
     let Some(dir) = abc_object("00000006") else {
         return;
     };
-    let gt = nef_eval::load_ground_truth(&dir.join("gt"), None).unwrap();
-    let abc = nef_data::gt::load_abc_ground_truth(&dir.join("gt"), None).unwrap();
+    let gt = nef_eval::load_ground_truth(dir.join("gt"), None).unwrap();
+    let abc = nef_data::gt::load_abc_ground_truth(dir.join("gt"), None).unwrap();
     let mut samples = Vec::new();
     for line in abc.polylines_world() {
         for w in line.windows(2) {

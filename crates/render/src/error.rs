@@ -13,7 +13,7 @@ pub enum RenderError {
     Field(#[from] nef_field::FieldError),
     /// Writing an output file failed.
     #[error(transparent)]
-    Cloud(#[from] nef_cloud::CloudError),
+    Io(#[from] nef_io::IoError),
     /// A training or rendering setting is out of range.
     #[error("invalid setting: {detail}")]
     InvalidConfig {

@@ -259,7 +259,7 @@ impl OccupancyGrid {
 }
 
 /// The pixels above `threshold`, dilated by a square max filter of radius `radius`.
-fn dilate_above(data: &[f32], w: u32, h: u32, threshold: f32, radius: u32) -> Vec<bool> {
+pub(crate) fn dilate_above(data: &[f32], w: u32, h: u32, threshold: f32, radius: u32) -> Vec<bool> {
     let (w, h, r) = (w as i64, h as i64, i64::from(radius));
     let edge: Vec<bool> = data.iter().map(|&v| v > threshold).collect();
     let mut out = vec![false; edge.len()];
@@ -315,7 +315,7 @@ impl Sampler for OccupancySampler {
     }
 }
 
-fn dilated_masks(scene: &Scene, settings: &BackProjection) -> Vec<Vec<bool>> {
+pub(crate) fn dilated_masks(scene: &Scene, settings: &BackProjection) -> Vec<Vec<bool>> {
     scene
         .views
         .par_iter()
@@ -334,7 +334,7 @@ fn dilated_masks(scene: &Scene, settings: &BackProjection) -> Vec<Vec<bool>> {
 
 /// Calls `f(index, view, pixel, on_edge)` for every view that sees `p` (it projects inside
 /// the image), with its row-major pixel there and whether that is a (dilated) edge pixel.
-fn for_each_seeing_view(
+pub(crate) fn for_each_seeing_view(
     scene: &Scene,
     masks: &[Vec<bool>],
     p: &Point3<f64>,
@@ -361,252 +361,4 @@ fn edge_views(scene: &Scene, masks: &[Vec<bool>], p: &Point3<f64>) -> (usize, us
         hit += usize::from(on_edge);
     });
     (seen, hit)
-}
-
-/// For each point, the share of the views that see it in which it projects onto a (dilated,
-/// `settings.dilate_px`) edge pixel (above `settings.edge_threshold`); 0 where no view sees
-/// it. A sharp edge is an edge in most views that see it; a point on a curved face is one only
-/// where it lies on the silhouette, which moves with the viewpoint.
-pub fn edge_view_fractions(
-    scene: &Scene,
-    points: &[Point3<f64>],
-    settings: &BackProjection,
-) -> Vec<f32> {
-    let masks = dilated_masks(scene, settings);
-    points
-        .par_iter()
-        .map(|p| {
-            let (seen, hit) = edge_views(scene, &masks, p);
-            if seen == 0 {
-                0.0
-            } else {
-                hit as f32 / seen as f32
-            }
-        })
-        .collect()
-}
-
-/// Pixels within `radius` of the outline of a mask (alpha above 0.5 inside).
-fn outline_band(alpha: &[f32], w: u32, h: u32, radius: u32) -> Vec<bool> {
-    let inside = dilate_above(alpha, w, h, 0.5, radius);
-    let inverted: Vec<f32> = alpha.iter().map(|&a| 1.0 - a).collect();
-    let outside = dilate_above(&inverted, w, h, 0.5, radius);
-    inside.iter().zip(&outside).map(|(&a, &b)| a && b).collect()
-}
-
-/// What the edge maps say of one point, over the views that see it.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct EdgeViewStats {
-    /// Views that see the point (it projects inside the image).
-    pub seen: usize,
-    /// Views in which it falls on a (dilated) edge pixel away from the object's outline
-    /// (every hit, in views without a mask).
-    pub inner_hits: usize,
-    /// Views in which it falls on one within the outline band of the view's mask.
-    pub outline_hits: usize,
-    /// Eigenvalues (ascending) of the mean `d d^T` of the unit view directions `d` of all
-    /// hits; zero without hits.
-    pub spread: [f64; 3],
-}
-
-impl EdgeViewStats {
-    /// Views in which the point falls on an edge pixel.
-    pub fn hits(&self) -> usize {
-        self.inner_hits + self.outline_hits
-    }
-}
-
-/// The [`EdgeViewStats`] of each point, in one walk over the views: edge pixels are those above
-/// `settings.edge_threshold`, dilated by `settings.dilate_px`; the outline band is `band_px`
-/// wide on each side of a view's mask (`View::alpha`) outline (0: no band, every hit inner).
-pub fn edge_view_stats(
-    scene: &Scene,
-    points: &[Point3<f64>],
-    settings: &BackProjection,
-    band_px: u32,
-) -> Vec<EdgeViewStats> {
-    let masks = dilated_masks(scene, settings);
-    let bands: Vec<Option<Vec<bool>>> = scene
-        .views
-        .par_iter()
-        .map(|v| {
-            v.alpha
-                .as_ref()
-                .filter(|_| band_px > 0)
-                .map(|a| outline_band(&a.data, a.width, a.height, band_px))
-        })
-        .collect();
-    points
-        .par_iter()
-        .map(|p| {
-            let mut stats = EdgeViewStats::default();
-            let mut m = nalgebra::Matrix3::<f64>::zeros();
-            for_each_seeing_view(scene, &masks, p, |index, view, pixel, on_edge| {
-                stats.seen += 1;
-                if !on_edge {
-                    return;
-                }
-                let d = (p - view.camera.pose.center()).normalize();
-                m += d * d.transpose();
-                if bands[index].as_ref().is_some_and(|b| b[pixel]) {
-                    stats.outline_hits += 1;
-                } else {
-                    stats.inner_hits += 1;
-                }
-            });
-            let hits = stats.hits();
-            if hits > 0 {
-                let e = (m / hits as f64).symmetric_eigenvalues();
-                stats.spread = [e[0], e[1], e[2]];
-                stats.spread.sort_by(f64::total_cmp);
-            }
-            stats
-        })
-        .collect()
-}
-
-/// For each point: how many views see it, in how many it falls on a (dilated) edge pixel
-/// away from the object's outline, and in how many on one within `band_px` of the outline
-/// (see [`edge_view_stats`]). A sharp edge is an edge inside the outline in many views; a
-/// curved face's silhouette is one only on the outline.
-pub fn edge_outline_hits(
-    scene: &Scene,
-    points: &[Point3<f64>],
-    settings: &BackProjection,
-    band_px: u32,
-) -> Vec<[usize; 3]> {
-    edge_view_stats(scene, points, settings, band_px)
-        .into_iter()
-        .map(|s| [s.seen, s.inner_hits, s.outline_hits])
-        .collect()
-}
-
-/// For each point: the eigenvalues (ascending) of the mean outer product `d d^T` of the unit
-/// view directions `d` of the views in which it projects onto a (dilated) edge pixel, and
-/// how many such views there are (see [`edge_view_stats`]). A sharp edge is an edge from a
-/// broad set of directions; a silhouette on a curved face only from directions perpendicular
-/// to the face normal (a great circle: one eigenvalue near 0, the other two large).
-pub fn edge_view_spread(
-    scene: &Scene,
-    points: &[Point3<f64>],
-    settings: &BackProjection,
-) -> Vec<([f64; 3], usize)> {
-    edge_view_stats(scene, points, settings, 0)
-        .into_iter()
-        .map(|s| (s.spread, s.hits()))
-        .collect()
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::synthetic::{wire_cube_points, wire_cube_scene};
-
-    /// Every pixel a dense sample of the solid cube `[0.25, 0.75]^3` projects to.
-    fn solid_cube_mask(cam: &nef_geometry::Camera) -> nef_data::EdgeMap {
-        let (w, h) = (cam.width(), cam.height());
-        let mut data = vec![0.0f32; (w * h) as usize];
-        let n = 60;
-        for a in 0..=n {
-            for b in 0..=n {
-                for c in 0..=n {
-                    let f = |k: i32| 0.25 + 0.5 * f64::from(k) / f64::from(n);
-                    let p = Point3::new(f(a), f(b), f(c));
-                    if let Some(uv) = cam.project(&p)
-                        && uv.x >= 0.0
-                        && uv.y >= 0.0
-                        && uv.x < f64::from(w)
-                        && uv.y < f64::from(h)
-                    {
-                        data[uv.y as usize * w as usize + uv.x as usize] = 1.0;
-                    }
-                }
-            }
-        }
-        nef_data::EdgeMap::new(w, h, data).unwrap_or_else(|e| panic!("{e}"))
-    }
-
-    #[test]
-    fn outline_hits_tell_silhouettes_from_edges() {
-        let mut scene = wire_cube_scene(40, 200).unwrap_or_else(|e| panic!("{e}"));
-        let settings = BackProjection {
-            resolution: 1,
-            edge_threshold: 0.3,
-            dilate_px: 1,
-            min_view_fraction: 0.0,
-        };
-        let on: Vec<Point3<f64>> = wire_cube_points().into_iter().step_by(61).collect();
-        // Without masks every hit counts as inside the outline.
-        for [seen, inner, outline] in edge_outline_hits(&scene, &on, &settings, 2) {
-            assert_eq!(outline, 0);
-            assert!(inner > seen / 2, "{inner} of {seen}");
-        }
-        for v in &mut scene.views {
-            v.alpha = Some(solid_cube_mask(&v.camera));
-        }
-        // A cube edge lies inside the outline in a good share of the views (it is on the
-        // outline where one of its faces is hidden); only near the corners less often.
-        let hits = edge_outline_hits(&scene, &on, &settings, 2);
-        let inside = hits
-            .iter()
-            .filter(|[seen, inner, _]| inner * 4 >= *seen)
-            .count();
-        assert!(
-            inside * 10 >= hits.len() * 9,
-            "{inside} of {}: {hits:?}",
-            hits.len()
-        );
-        assert!(
-            hits.iter().all(|[seen, inner, _]| inner * 10 >= *seen),
-            "{hits:?}"
-        );
-        // Edge maps that are the outline itself, as a curved face's silhouette is: every hit
-        // is on the outline.
-        for v in &mut scene.views {
-            let a = v.alpha.as_ref().unwrap_or_else(|| panic!());
-            let band = outline_band(&a.data, a.width, a.height, 1);
-            v.edge.data = band.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
-        }
-        let hits = edge_outline_hits(&scene, &on, &settings, 2);
-        assert!(hits.iter().any(|h| h[2] > 0));
-        assert!(hits.iter().all(|h| h[1] == 0), "{hits:?}");
-    }
-
-    #[test]
-    fn silhouette_like_hits_have_a_flat_spread_and_edges_a_broad_one() {
-        let mut scene = wire_cube_scene(40, 48).unwrap();
-        let settings = BackProjection {
-            resolution: 1,
-            edge_threshold: 0.3,
-            dilate_px: 1,
-            min_view_fraction: 0.0,
-        };
-        // The cube's edges are edges in every view: broad spread.
-        let on: Vec<Point3<f64>> = wire_cube_points().into_iter().step_by(97).collect();
-        let fractions = edge_view_fractions(&scene, &on, &settings);
-        assert!(fractions.iter().all(|&f| f > 0.9), "{fractions:?}");
-        for (e, hits) in edge_view_spread(&scene, &on, &settings) {
-            assert!(e[0] > 0.1 && hits > 30, "{e:?} {hits}");
-        }
-        // Now every pixel is an edge, but only in the views looking across z (as a face
-        // with normal z shows a silhouette only there): a flat spread.
-        let centre = Point3::new(0.5, 0.5, 0.5);
-        let mut equatorial = 0;
-        for v in &mut scene.views {
-            let d = (centre - v.camera.pose.center()).normalize();
-            let on_band = d.z.abs() < 0.2;
-            equatorial += usize::from(on_band);
-            let value = if on_band { 1.0 } else { 0.0 };
-            v.edge.data.iter_mut().for_each(|x| *x = value);
-        }
-        assert!(equatorial >= 3);
-        for (e, hits) in edge_view_spread(&scene, &[centre], &settings) {
-            assert_eq!(hits, equatorial);
-            assert!(e[0] < 0.05 && e[1] > 0.3, "{e:?}");
-        }
-        // Points nobody sees as an edge get nothing.
-        let far = Point3::new(50.0, 50.0, 50.0);
-        assert_eq!(edge_view_spread(&scene, &[far], &settings)[0].1, 0);
-        assert_eq!(edge_view_fractions(&scene, &[far], &settings)[0], 0.0);
-    }
 }

@@ -1,33 +1,34 @@
 //! The training loop: batches of rays from all views, per-thread tapes and gradient buffers,
 //! Adam (sparse for grid fields), coarse-to-fine upsampling, occupancy pruning, checkpoints
-//! and a loss curve.
+//! and a loss curve. [`train`] runs the stages of one step in order; each stage is a method
+//! of the trainer's state.
 
-use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use nef_data::Scene;
 use nef_field::{
-    Adam, AdamConfig, Field, FieldCheckpoint, FieldError, VoxelField, mark, mask_words,
-    merge_masked,
+    Adam, AdamConfig, AnyField, FieldCheckpoint, FieldError, HashGridField, NefMlp, SpecField,
+    VoxelField, mark, mask_words, merge_masked,
 };
 use rand::SeedableRng;
 use rand_pcg::Pcg32;
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
 
 use crate::RenderError;
+use crate::config::{
+    LossRecord, Progress, SamplerConfig, TrainConfig, TrainReport, checkpoint_meta,
+};
 use crate::model::{
-    self, BETA_INIT, EDGE_THRESHOLD, SPARSITY_WEIGHT, composite, composite_backward, consistency,
+    BETA_INIT, EDGE_THRESHOLD, SPARSITY_WEIGHT, composite, composite_backward, consistency,
     density_grad, sparsity, wmse, wmse_weights,
 };
 use crate::rays::{RayPool, TrainRay};
-use crate::sampler::{
-    BackProjection, OccupancyGrid, OccupancySampler, RaySegment, Sampler, StratifiedSampler,
-};
+use crate::sampler::{BackProjection, OccupancyGrid, OccupancySampler, Sampler, StratifiedSampler};
 
-/// What the trainer needs of a field beyond [`Field`]: coarse-to-fine resampling (a no-op
-/// by default). Sparse gradients come from [`Field::touched`].
-pub trait Trainable: Field {
+/// What the trainer needs of a field beyond [`nef_field::Field`]: its spec (for checkpoints)
+/// and coarse-to-fine resampling (a no-op by default). Sparse gradients come from
+/// [`nef_field::Field::touched`].
+pub trait Trainable: SpecField {
     /// Resamples the field at `resolution` (grid fields); returns whether the parameters
     /// changed shape (the optimiser state is then reset).
     fn set_resolution(&mut self, resolution: usize) -> Result<bool, FieldError> {
@@ -46,303 +47,36 @@ impl Trainable for VoxelField {
     }
 }
 
-impl Trainable for nef_field::NefMlp {}
-impl Trainable for nef_field::HashGridField {}
+impl Trainable for NefMlp {}
+impl Trainable for HashGridField {}
 
-/// The voxel field the [`TrainConfig::voxel`] recipe starts from: a 64^3 grid over the
-/// scene box, nearly empty (edge logit -3: density 0.047, below the pruning threshold, so
-/// cells no ray reinforces are pruned) with gray 0.5.
-pub fn default_voxel_field(scene: &Scene) -> Result<VoxelField, RenderError> {
-    let b = &scene.bounds;
-    Ok(VoxelField::new(nef_field::VoxelConfig {
-        resolution: 64,
-        min: [b.min.x as f32, b.min.y as f32, b.min.z as f32],
-        max: [b.max.x as f32, b.max.y as f32, b.max.z as f32],
-        init_edge_logit: -3.0,
-        init_gray_logit: 0.0,
-    })?)
-}
-
-/// Learning-rate schedule, as a function of training progress in \[0, 1\].
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case", tag = "kind")]
-pub enum LrSchedule {
-    /// The base rate throughout.
-    Constant,
-    /// Halved at each listed progress fraction (the reference: epochs 2 and 4 of 6).
-    Halving {
-        /// Progress fractions.
-        at: Vec<f64>,
-    },
-    /// Exponential decay from the base rate to `base * final_ratio`.
-    Exponential {
-        /// Ratio of the last rate to the first.
-        final_ratio: f64,
-    },
-}
-
-impl LrSchedule {
-    /// The rate at `progress` for base rate `lr`.
-    pub fn at(&self, lr: f32, progress: f64) -> f32 {
-        let p = progress.clamp(0.0, 1.0);
+impl Trainable for AnyField {
+    fn set_resolution(&mut self, resolution: usize) -> Result<bool, FieldError> {
         match self {
-            LrSchedule::Constant => lr,
-            LrSchedule::Halving { at } => {
-                let n = at.iter().filter(|&&a| p >= a).count();
-                lr * 0.5f32.powi(n as i32)
-            }
-            LrSchedule::Exponential { final_ratio } => {
-                (f64::from(lr) * final_ratio.max(1e-12).powf(p)) as f32
-            }
+            AnyField::Voxel(f) => f.set_resolution(resolution),
+            AnyField::Hashgrid(f) => f.set_resolution(resolution),
+            AnyField::Mlp(f) => f.set_resolution(resolution),
         }
     }
 }
 
-/// How samples are placed along rays.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case", tag = "kind")]
-pub enum SamplerConfig {
-    /// `n` stratified samples over the ray's part inside the scene box.
-    Stratified {
-        /// Samples per ray.
-        n: usize,
-    },
-    /// Fixed-step marching that keeps only samples in occupied cells of a grid initialised by
-    /// back-projection and pruned from the field's density as training goes.
-    Occupancy {
-        /// Occupancy cells per axis.
-        resolution: usize,
-        /// Dilation of the edge maps for the back-projection, in pixels.
-        dilate_px: u32,
-        /// Share of the views (that see a cell) whose dilated edge map must cover it.
-        min_view_fraction: f32,
-        /// Marching step, in world units.
-        step: f32,
-        /// At most this many samples per ray.
-        max_samples: usize,
-        /// Prune the grid every this many steps (0: never).
-        prune_every: u64,
-        /// Cells whose edge density stays below this are pruned.
-        prune_threshold: f32,
-    },
-}
-
-/// Training settings.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct TrainConfig {
-    /// Stop after this many steps.
-    pub steps: Option<u64>,
-    /// Stop after this many seconds (schedules then follow elapsed time).
-    pub seconds: Option<f64>,
-    /// Rays per step.
-    pub batch_rays: usize,
-    /// Share of a batch drawn from edge pixels (the rest from non-edge pixels).
-    pub edge_fraction: f32,
-    /// Base learning rate of the field.
-    pub lr: f32,
-    /// Its schedule.
-    pub lr_schedule: LrSchedule,
-    /// Learning rate of `beta` (the density scale).
-    pub beta_lr: f32,
-    /// Seed of every random choice.
-    pub seed: u64,
-    /// Work chunks per step (each with its own tape and gradient buffer); 0 = one per
-    /// rayon thread. A fixed value makes training reproducible on any machine: same seed and
-    /// settings give the same losses.
-    pub chunks: usize,
-    /// The sampler.
-    pub sampler: SamplerConfig,
-    /// Coarse-to-fine: `(progress fraction, resolution)` pairs, in order.
-    pub upsample: Vec<(f64, usize)>,
-    /// Record the loss every this many steps.
-    pub log_every: u64,
-    /// Write a checkpoint every this many steps (0: only at the end).
-    pub checkpoint_every: u64,
-    /// Where checkpoints go (none when `None`).
-    pub checkpoint_path: Option<PathBuf>,
-}
-
-impl TrainConfig {
-    /// The fast voxel field's recipe: 64^3 -> 128^3 -> 256^3 over an occupancy grid from
-    /// back-projection (a cell is kept if its centre falls on 2-pixel-dilated edge pixels in
-    /// 30 % of the views), pruned every 100 steps where the density stays below 0.12;
-    /// 2000 steps of 4096 rays, Adam at 0.1 decaying to 0.01.
-    pub fn voxel() -> Self {
-        Self {
-            steps: Some(2000),
-            seconds: None,
-            batch_rays: 4096,
-            edge_fraction: 0.5,
-            lr: 0.1,
-            lr_schedule: LrSchedule::Exponential { final_ratio: 0.1 },
-            beta_lr: 1e-2,
-            seed: 0,
-            chunks: 0,
-            sampler: SamplerConfig::Occupancy {
-                resolution: 128,
-                dilate_px: 2,
-                min_view_fraction: 0.3,
-                step: 0.005,
-                max_samples: 256,
-                prune_every: 100,
-                prune_threshold: 0.12,
-            },
-            upsample: vec![(0.15, 128), (0.4, 256)],
-            log_every: 10,
-            checkpoint_every: 0,
-            checkpoint_path: None,
-        }
-    }
-
-    /// The reference schedule for the MLP: Adam 5e-4, 1024 rays, halved at epochs 2 and 4
-    /// of 6 (46,878 steps), 64 stratified samples.
-    pub fn reference_mlp() -> Self {
-        Self {
-            steps: Some(46_878),
-            batch_rays: 1024,
-            lr: 5e-4,
-            lr_schedule: LrSchedule::Halving {
-                at: vec![1.0 / 3.0, 2.0 / 3.0],
-            },
-            beta_lr: 5e-4,
-            sampler: SamplerConfig::Stratified { n: 64 },
-            upsample: Vec::new(),
-            ..Self::voxel()
-        }
-    }
-
-    fn validate(&self) -> Result<(), RenderError> {
-        let bad = |detail: &str| {
-            Err(RenderError::InvalidConfig {
-                detail: detail.into(),
-            })
-        };
-        if self.steps.is_none() && self.seconds.is_none() {
-            return bad("give a step count or a time budget");
-        }
-        if self.steps == Some(0) {
-            return bad("steps must be at least 1");
-        }
-        if let Some(s) = self.seconds
-            && !(s.is_finite() && s > 0.0)
-        {
-            return bad("the time budget must be a positive number of seconds");
-        }
-        if self.batch_rays == 0 {
-            return bad("batch_rays must be at least 1");
-        }
-        if !(0.0..=1.0).contains(&self.edge_fraction) {
-            return bad("edge_fraction must lie in [0, 1]");
-        }
-        if !(self.lr.is_finite()
-            && self.lr > 0.0
-            && self.beta_lr.is_finite()
-            && self.beta_lr >= 0.0)
-        {
-            return bad("learning rates must be positive and finite");
-        }
-        if let SamplerConfig::Occupancy {
-            step, resolution, ..
-        } = self.sampler
-            && !(step > 0.0 && resolution > 0)
-        {
-            return bad("the occupancy sampler needs a positive step and resolution");
-        }
-        Ok(())
-    }
-}
-
-/// Reported to the progress callback after every step.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Progress {
-    /// Steps done.
-    pub step: u64,
-    /// Training progress in \[0, 1\].
-    pub fraction: f64,
-    /// Seconds since training started.
-    pub seconds: f64,
-    /// This step's total loss.
-    pub loss: f32,
-    /// Rays per second so far.
-    pub rays_per_second: f64,
-}
-
-/// One point of the loss curve.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct LossRecord {
-    /// Step number (1-based).
-    pub step: u64,
-    /// Seconds since the start.
-    pub seconds: f64,
-    /// Total loss.
-    pub loss: f32,
-    /// W-MSE part.
-    pub wmse: f32,
-    /// Consistency part.
-    pub consistency: f32,
-    /// Sparsity part (before its 0.01 weight).
-    pub sparsity: f32,
-    /// Learning rate used.
-    pub lr: f32,
-    /// The density scale `beta`.
-    pub beta: f32,
-    /// Mean samples per ray.
-    pub samples_per_ray: f32,
-}
-
-/// The outcome of training, written as `train.json`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct TrainReport {
-    /// The field kind.
-    pub field: String,
-    /// Number of parameters at the end.
-    pub num_params: usize,
-    /// Steps taken.
-    pub steps: u64,
-    /// Training seconds (excluding scene loading, including the occupancy set-up).
-    pub seconds: f64,
-    /// Seconds spent before the first step (back-projection, ray pool).
-    pub setup_seconds: f64,
-    /// Rays trained on.
-    pub rays: u64,
-    /// Rays per second over the steps.
-    pub rays_per_second: f64,
-    /// The final `beta`.
-    pub beta: f32,
-    /// Occupied cells at the end (occupancy sampler).
-    pub occupied_cells: Option<usize>,
-    /// The loss curve.
-    pub curve: Vec<LossRecord>,
-    /// The settings used.
-    pub config: TrainConfig,
-}
-
-impl TrainReport {
-    /// Writes the report as pretty JSON, atomically.
-    pub fn write_json(&self, path: &Path) -> Result<(), RenderError> {
-        let text = serde_json::to_vec_pretty(self).map_err(|e| RenderError::Write {
-            path: path.to_path_buf(),
-            detail: e.to_string(),
-        })?;
-        nef_cloud::write_atomic(path, |w| w.write_all(&text))?;
-        Ok(())
-    }
-
-    /// The last logged total loss.
-    pub fn final_loss(&self) -> Option<f32> {
-        self.curve.last().map(|r| r.loss)
-    }
-}
-
-/// The trained renderer state that is not part of the field.
-pub fn checkpoint_meta(step: u64, beta: f32, scene: &Scene) -> serde_json::Value {
+/// The scene box as the field configurations take it.
+pub fn scene_box(scene: &Scene) -> ([f32; 3], [f32; 3]) {
     let b = &scene.bounds;
-    serde_json::json!({
-        "step": step,
-        "beta": beta,
-        "bounds": [[b.min.x, b.min.y, b.min.z], [b.max.x, b.max.y, b.max.z]],
-        "scene": scene.root.display().to_string(),
-    })
+    (
+        [b.min.x as f32, b.min.y as f32, b.min.z as f32],
+        [b.max.x as f32, b.max.y as f32, b.max.z as f32],
+    )
+}
+
+/// A fresh field of `kind` with its default settings over `scene`'s box.
+pub fn field_for_scene(
+    kind: nef_field::FieldKind,
+    scene: &Scene,
+    seed: u64,
+) -> Result<AnyField, RenderError> {
+    let (min, max) = scene_box(scene);
+    Ok(nef_field::FieldSpec::default_for(kind, min, max).build(seed)?)
 }
 
 /// Samplers built from a [`SamplerConfig`].
@@ -352,10 +86,56 @@ enum AnySampler {
 }
 
 impl AnySampler {
+    fn new(scene: &Scene, config: &SamplerConfig) -> Self {
+        match *config {
+            SamplerConfig::Stratified { n } => AnySampler::Stratified(StratifiedSampler { n }),
+            SamplerConfig::Occupancy {
+                resolution,
+                dilate_px,
+                min_view_fraction,
+                step,
+                max_samples,
+                ..
+            } => {
+                let grid = OccupancyGrid::from_backprojection(
+                    scene,
+                    &BackProjection {
+                        resolution,
+                        edge_threshold: EDGE_THRESHOLD,
+                        dilate_px,
+                        min_view_fraction,
+                    },
+                );
+                AnySampler::Occupancy(OccupancySampler {
+                    grid,
+                    step,
+                    max_samples,
+                })
+            }
+        }
+    }
+
     fn as_dyn(&self) -> &dyn Sampler {
         match self {
             AnySampler::Stratified(s) => s,
             AnySampler::Occupancy(s) => s,
+        }
+    }
+
+    fn grid(&self) -> Option<&OccupancyGrid> {
+        match self {
+            AnySampler::Occupancy(s) => Some(&s.grid),
+            AnySampler::Stratified(_) => None,
+        }
+    }
+
+    fn into_boxed(self) -> (Box<dyn Sampler>, Option<OccupancyGrid>) {
+        match self {
+            AnySampler::Stratified(s) => (Box::new(s), None),
+            AnySampler::Occupancy(s) => {
+                let g = s.grid.clone();
+                (Box::new(s), Some(g))
+            }
         }
     }
 }
@@ -365,42 +145,40 @@ pub fn build_sampler(
     scene: &Scene,
     config: &SamplerConfig,
 ) -> (Box<dyn Sampler>, Option<OccupancyGrid>) {
-    match build(scene, config) {
-        AnySampler::Stratified(s) => (Box::new(s), None),
-        AnySampler::Occupancy(s) => {
-            let g = s.grid.clone();
-            (Box::new(s), Some(g))
-        }
+    AnySampler::new(scene, config).into_boxed()
+}
+
+/// The sampler a trained field renders with: the training sampler's settings over the
+/// occupancy grid training ended with (no second back-projection), or stratified sampling
+/// with `stratified` samples per ray for a field trained without a grid.
+pub fn render_sampler(
+    config: &SamplerConfig,
+    occupancy: Option<OccupancyGrid>,
+    stratified: usize,
+) -> Box<dyn Sampler> {
+    match (config, occupancy) {
+        (
+            SamplerConfig::Occupancy {
+                step, max_samples, ..
+            },
+            Some(grid),
+        ) => Box::new(OccupancySampler {
+            grid,
+            step: *step,
+            max_samples: *max_samples,
+        }),
+        _ => Box::new(StratifiedSampler { n: stratified }),
     }
 }
 
-fn build(scene: &Scene, config: &SamplerConfig) -> AnySampler {
-    match *config {
-        SamplerConfig::Stratified { n } => AnySampler::Stratified(StratifiedSampler { n }),
-        SamplerConfig::Occupancy {
-            resolution,
-            dilate_px,
-            min_view_fraction,
-            step,
-            max_samples,
-            ..
-        } => {
-            let grid = OccupancyGrid::from_backprojection(
-                scene,
-                &BackProjection {
-                    resolution,
-                    edge_threshold: EDGE_THRESHOLD,
-                    dilate_px,
-                    min_view_fraction,
-                },
-            );
-            AnySampler::Occupancy(OccupancySampler {
-                grid,
-                step,
-                max_samples,
-            })
-        }
-    }
+/// What [`train`] returns: the report, and the occupancy grid training ended with (for
+/// rendering the field without a second back-projection).
+#[derive(Debug, Clone)]
+pub struct Trained {
+    /// The training report (`train.json`).
+    pub report: TrainReport,
+    /// The final occupancy grid (occupancy sampler only).
+    pub occupancy: Option<OccupancyGrid>,
 }
 
 /// Per-chunk buffers, reused across steps (no allocation in the steady state).
@@ -506,7 +284,12 @@ struct Norms {
     beta: f32,
 }
 
-fn forward_backward<F: Trainable>(c: &mut Chunk<F::Tape>, field: &F, rays: &[TrainRay], n: &Norms) {
+fn forward_backward<F: nef_field::Field>(
+    c: &mut Chunk<F::Tape>,
+    field: &F,
+    rays: &[TrainRay],
+    n: &Norms,
+) {
     let m = c.ts.len();
     for v in [
         &mut c.edge,
@@ -585,77 +368,166 @@ pub fn train<F: Trainable>(
     field: &mut F,
     config: &TrainConfig,
     mut progress: impl FnMut(&Progress),
-) -> Result<TrainReport, RenderError> {
+) -> Result<Trained, RenderError> {
     config.validate()?;
     let start = Instant::now();
-    let mut sampler = build(scene, &config.sampler);
-    let occupancy = match &sampler {
-        AnySampler::Occupancy(s) => Some(&s.grid),
-        AnySampler::Stratified(_) => None,
-    };
-    if let Some(g) = occupancy
-        && g.count() == 0
-    {
-        return Err(RenderError::BadScene {
-            path: scene.root.clone(),
-            detail: "no voxel projects onto edge pixels in enough views (back-projection \
-                     left the occupancy grid empty): are the cameras right?"
-                .into(),
-        });
-    }
-    let pool = RayPool::new(scene, occupancy)?;
+    let mut t = Trainer::new(scene, field, config)?;
     let setup_seconds = start.elapsed().as_secs_f64();
-
-    let n_chunks = if config.chunks == 0 {
-        rayon::current_num_threads()
-    } else {
-        config.chunks
-    }
-    .clamp(1, config.batch_rays);
-    let mut chunks: Vec<Chunk<F::Tape>> = (0..n_chunks)
-        .map(|_| Chunk::new(field.num_params()))
-        .collect();
-    let adam_cfg = AdamConfig {
-        lr: config.lr,
-        ..AdamConfig::default()
-    };
-    let mut adam = Adam::new(field.num_params(), adam_cfg);
-    let mut beta = [BETA_INIT];
-    let mut beta_adam = Adam::new(
-        1,
-        AdamConfig {
-            lr: config.beta_lr,
-            ..AdamConfig::default()
-        },
-    );
-    let mut rays: Vec<TrainRay> = Vec::with_capacity(config.batch_rays);
-    let mut targets: Vec<f32> = Vec::with_capacity(config.batch_rays);
-    let mut curve = Vec::new();
-    let mut next_upsample = 0;
-    let mut step = 0u64;
-    let mut total_rays = 0u64;
-    let train_start = Instant::now();
-    let progress_of = |step: u64, secs: f64| {
-        let a = config.steps.map_or(0.0, |s| step as f64 / s as f64);
-        let b = config.seconds.map_or(0.0, |s| secs / s);
-        a.max(b)
-    };
+    let clock = Instant::now();
     loop {
-        let secs = train_start.elapsed().as_secs_f64();
-        let frac = progress_of(step, secs);
+        let frac = t.progress_at(clock.elapsed().as_secs_f64());
         if frac >= 1.0 {
             break;
         }
-        while next_upsample < config.upsample.len() && frac >= config.upsample[next_upsample].0 {
-            if field.set_resolution(config.upsample[next_upsample].1)? {
-                adam = Adam::new(field.num_params(), adam_cfg);
-                for c in &mut chunks {
+        t.upsample_if_due(field, frac)?;
+        t.prune_if_due(field);
+        let stats = t.step(field, frac)?;
+        let secs = clock.elapsed().as_secs_f64();
+        t.log(&stats, secs);
+        progress(&Progress {
+            step: t.step,
+            fraction: t.progress_at(secs),
+            seconds: secs,
+            loss: stats.total,
+            rays_per_second: t.total_rays as f64 / secs.max(1e-9),
+        });
+        t.checkpoint_if_due(field, scene)?;
+    }
+    let train_secs = clock.elapsed().as_secs_f64();
+    if let Some(path) = &config.checkpoint_path {
+        FieldCheckpoint::of(&*field, checkpoint_meta(t.step, t.beta[0], scene)).save(path)?;
+    }
+    let occupancy = t.sampler.grid().cloned();
+    let report = TrainReport {
+        field: field.spec().kind(),
+        num_params: field.num_params(),
+        steps: t.step,
+        seconds: start.elapsed().as_secs_f64(),
+        setup_seconds,
+        rays: t.total_rays,
+        rays_per_second: t.total_rays as f64 / train_secs.max(1e-9),
+        beta: t.beta[0],
+        occupied_cells: occupancy.as_ref().map(OccupancyGrid::count),
+        curve: t.curve,
+        config: config.clone(),
+    };
+    Ok(Trained { report, occupancy })
+}
+
+/// One step's losses.
+struct StepStats {
+    total: f32,
+    parts: [f64; 3],
+    samples: usize,
+    rays: usize,
+}
+
+/// Everything training keeps between steps, apart from the field.
+struct Trainer<'a, T> {
+    config: &'a TrainConfig,
+    sampler: AnySampler,
+    pool: RayPool,
+    chunks: Vec<Chunk<T>>,
+    adam_cfg: AdamConfig,
+    adam: Adam,
+    beta: [f32; 1],
+    beta_adam: Adam,
+    rays: Vec<TrainRay>,
+    targets: Vec<f32>,
+    curve: Vec<LossRecord>,
+    next_upsample: usize,
+    step: u64,
+    total_rays: u64,
+}
+
+impl<'a, T: Default + Send> Trainer<'a, T> {
+    /// Set-up: the sampler (back-projection), the ray pool, per-chunk buffers, optimisers.
+    fn new<F: Trainable<Tape = T>>(
+        scene: &Scene,
+        field: &F,
+        config: &'a TrainConfig,
+    ) -> Result<Self, RenderError> {
+        let sampler = AnySampler::new(scene, &config.sampler);
+        if let Some(g) = sampler.grid()
+            && g.count() == 0
+        {
+            return Err(RenderError::BadScene {
+                path: scene.root.clone(),
+                detail: "no voxel projects onto edge pixels in enough views (back-projection \
+                         left the occupancy grid empty): are the cameras right?"
+                    .into(),
+            });
+        }
+        let pool = RayPool::new(scene, sampler.grid())?;
+        let n_chunks = if config.chunks == 0 {
+            rayon::current_num_threads()
+        } else {
+            config.chunks
+        }
+        .clamp(1, config.batch_rays);
+        let adam_cfg = AdamConfig {
+            lr: config.lr,
+            ..AdamConfig::default()
+        };
+        Ok(Self {
+            config,
+            sampler,
+            pool,
+            chunks: (0..n_chunks)
+                .map(|_| Chunk::new(field.num_params()))
+                .collect(),
+            adam_cfg,
+            adam: Adam::new(field.num_params(), adam_cfg),
+            beta: [BETA_INIT],
+            beta_adam: Adam::new(
+                1,
+                AdamConfig {
+                    lr: config.beta_lr,
+                    ..AdamConfig::default()
+                },
+            ),
+            rays: Vec::with_capacity(config.batch_rays),
+            targets: Vec::with_capacity(config.batch_rays),
+            curve: Vec::new(),
+            next_upsample: 0,
+            step: 0,
+            total_rays: 0,
+        })
+    }
+
+    /// Training progress in \[0, 1\] after `self.step` steps and `secs` seconds.
+    fn progress_at(&self, secs: f64) -> f64 {
+        let a = self
+            .config
+            .steps
+            .map_or(0.0, |s| self.step as f64 / s as f64);
+        let b = self.config.seconds.map_or(0.0, |s| secs / s);
+        a.max(b)
+    }
+
+    /// Coarse-to-fine: resamples the field at every upsampling point reached; a new shape
+    /// resets the optimiser and the gradient buffers.
+    fn upsample_if_due<F: Trainable<Tape = T>>(
+        &mut self,
+        field: &mut F,
+        frac: f64,
+    ) -> Result<(), RenderError> {
+        let ups = &self.config.upsample;
+        while self.next_upsample < ups.len() && frac >= ups[self.next_upsample].0 {
+            if field.set_resolution(ups[self.next_upsample].1)? {
+                self.adam = Adam::new(field.num_params(), self.adam_cfg);
+                for c in &mut self.chunks {
                     c.grad = vec![0.0; field.num_params()];
                     c.mask = vec![0; mask_words(field.num_params())];
                 }
             }
-            next_upsample += 1;
+            self.next_upsample += 1;
         }
+        Ok(())
+    }
+
+    /// Clears the occupancy cells the field has left empty, every `prune_every` steps.
+    fn prune_if_due<F: Trainable<Tape = T>>(&mut self, field: &F) {
         if let (
             AnySampler::Occupancy(s),
             SamplerConfig::Occupancy {
@@ -663,71 +535,104 @@ pub fn train<F: Trainable>(
                 prune_threshold,
                 ..
             },
-        ) = (&mut sampler, &config.sampler)
+        ) = (&mut self.sampler, &self.config.sampler)
             && *prune_every > 0
-            && step > 0
-            && step.is_multiple_of(*prune_every)
+            && self.step > 0
+            && self.step.is_multiple_of(*prune_every)
         {
-            s.grid.prune(&*field, *prune_threshold);
+            s.grid.prune(field, *prune_threshold);
         }
-        adam.config.lr = config.lr_schedule.at(config.lr, frac);
-        let mut rng = Pcg32::seed_from_u64(config.seed ^ step.wrapping_mul(0x2545_f491_4f6c_dd1d));
-        pool.draw(config.batch_rays, config.edge_fraction, &mut rng, &mut rays);
-        targets.clear();
-        targets.extend(rays.iter().map(|r| r.target));
-        let (w_edge, w_bg) = wmse_weights(&targets);
+    }
 
-        let per = rays.len().div_ceil(n_chunks);
-        let smp = sampler.as_dyn();
+    /// One optimiser step: draw a batch, sample it, forward and backward per chunk, merge the
+    /// chunks' gradients and step Adam (and `beta`).
+    fn step<F: Trainable<Tape = T>>(
+        &mut self,
+        field: &mut F,
+        frac: f64,
+    ) -> Result<StepStats, RenderError> {
+        let config = self.config;
+        let step = self.step;
+        self.adam.config.lr = config.lr_schedule.at(config.lr, frac);
+        let mut rng = Pcg32::seed_from_u64(config.seed ^ step.wrapping_mul(0x2545_f491_4f6c_dd1d));
+        self.pool.draw(
+            config.batch_rays,
+            config.edge_fraction,
+            &mut rng,
+            &mut self.rays,
+        );
+        self.targets.clear();
+        self.targets.extend(self.rays.iter().map(|r| r.target));
+        let (w_edge, w_bg) = wmse_weights(&self.targets);
+
+        let rays = &self.rays;
+        let per = rays.len().div_ceil(self.chunks.len());
+        let smp = self.sampler.as_dyn();
         let seed = config.seed;
-        chunks.par_iter_mut().enumerate().for_each(|(k, c)| {
-            let lo = (k * per).min(rays.len());
-            let hi = ((k + 1) * per).min(rays.len());
+        let span = |k: usize| ((k * per).min(rays.len()), ((k + 1) * per).min(rays.len()));
+        self.chunks.par_iter_mut().enumerate().for_each(|(k, c)| {
+            let (lo, hi) = span(k);
             sample_chunk(c, &rays[lo..hi], lo, smp, seed, step);
         });
-        let samples: usize = chunks.iter().map(|c| c.ts.len()).sum();
+        let samples: usize = self.chunks.iter().map(|c| c.ts.len()).sum();
         let norms = Norms {
             batch: rays.len(),
             samples,
-            neg_samples: chunks.iter().map(|c| c.neg_samples).sum(),
+            neg_samples: self.chunks.iter().map(|c| c.neg_samples).sum(),
             w_edge,
             w_bg,
-            beta: beta[0],
+            beta: self.beta[0],
         };
         {
             let f = &*field;
-            chunks.par_iter_mut().enumerate().for_each(|(k, c)| {
-                let lo = (k * per).min(rays.len());
-                let hi = ((k + 1) * per).min(rays.len());
+            self.chunks.par_iter_mut().enumerate().for_each(|(k, c)| {
+                let (lo, hi) = span(k);
                 forward_backward(c, f, &rays[lo..hi], &norms);
             });
         }
-        let mut losses = [0.0f64; 3];
+        let mut parts = [0.0f64; 3];
         let mut d_beta = 0.0f64;
-        for c in &chunks {
-            for (l, cl) in losses.iter_mut().zip(c.losses) {
+        for c in &self.chunks {
+            for (l, cl) in parts.iter_mut().zip(c.losses) {
                 *l += cl;
             }
             d_beta += c.d_beta;
         }
-        let total = (losses[0] + losses[1] + f64::from(SPARSITY_WEIGHT) * losses[2]) as f32;
+        let total = (parts[0] + parts[1] + f64::from(SPARSITY_WEIGHT) * parts[2]) as f32;
         if !total.is_finite() {
             return Err(RenderError::Diverged { step, loss: total });
         }
-        // Merge the chunks' gradients into chunk 0's buffer and step.
-        let (first, rest) = chunks.split_at_mut(1);
+        let n_rays = rays.len();
+        if samples > 0 {
+            self.merge_and_step(field);
+        }
+        if config.beta_lr > 0.0 {
+            self.beta_adam.step(&mut self.beta, &[d_beta as f32]);
+        }
+        self.step += 1;
+        self.total_rays += n_rays as u64;
+        Ok(StepStats {
+            total,
+            parts,
+            samples,
+            rays: n_rays,
+        })
+    }
+
+    /// Merges the chunks' gradients into chunk 0's buffer and steps Adam on the field.
+    fn merge_and_step<F: Trainable<Tape = T>>(&mut self, field: &mut F) {
+        let (first, rest) = self.chunks.split_at_mut(1);
         let g0 = &mut first[0];
         let sparse = g0.sparse || rest.iter().any(|c| c.sparse);
-        if samples == 0 {
-            // Nothing was sampled: no gradient, no step.
-        } else if sparse {
+        if sparse {
             // Touched sets as bit masks, walked in parameter order and in parallel: the
             // grids are far larger than the cache, so scattered index lists would miss it
             // on every entry.
             for c in rest.iter_mut() {
                 merge_masked(&mut g0.grad, &mut g0.mask, &mut c.grad, &mut c.mask);
             }
-            adam.step_masked(field.params_mut(), &mut g0.grad, &g0.mask);
+            self.adam
+                .step_masked(field.params_mut(), &mut g0.grad, &g0.mask);
             g0.mask.fill(0);
         } else {
             for c in rest.iter_mut() {
@@ -740,116 +645,51 @@ pub fn train<F: Trainable>(
                         }
                     });
             }
-            adam.step(field.params_mut(), &g0.grad);
+            self.adam.step(field.params_mut(), &g0.grad);
             g0.grad.par_chunks_mut(1 << 14).for_each(|g| g.fill(0.0));
         }
-        if config.beta_lr > 0.0 {
-            beta_adam.step(&mut beta, &[d_beta as f32]);
-        }
-        step += 1;
-        total_rays += rays.len() as u64;
-        let secs = train_start.elapsed().as_secs_f64();
-        if step == 1 || step.is_multiple_of(config.log_every.max(1)) {
-            curve.push(LossRecord {
-                step,
+    }
+
+    /// Records the loss curve every `log_every` steps (and at the first).
+    fn log(&mut self, s: &StepStats, secs: f64) {
+        if self.step == 1 || self.step.is_multiple_of(self.config.log_every.max(1)) {
+            self.curve.push(LossRecord {
+                step: self.step,
                 seconds: secs,
-                loss: total,
-                wmse: losses[0] as f32,
-                consistency: losses[1] as f32,
-                sparsity: losses[2] as f32,
-                lr: adam.config.lr,
-                beta: beta[0],
-                samples_per_ray: samples as f32 / rays.len().max(1) as f32,
+                loss: s.total,
+                wmse: s.parts[0] as f32,
+                consistency: s.parts[1] as f32,
+                sparsity: s.parts[2] as f32,
+                lr: self.adam.config.lr,
+                beta: self.beta[0],
+                samples_per_ray: s.samples as f32 / s.rays.max(1) as f32,
             });
         }
-        progress(&Progress {
-            step,
-            fraction: progress_of(step, secs),
-            seconds: secs,
-            loss: total,
-            rays_per_second: total_rays as f64 / secs.max(1e-9),
-        });
-        if config.checkpoint_every > 0
-            && step.is_multiple_of(config.checkpoint_every)
-            && let Some(path) = &config.checkpoint_path
+    }
+
+    /// Writes the field's checkpoint every `checkpoint_every` steps.
+    fn checkpoint_if_due<F: Trainable<Tape = T>>(
+        &self,
+        field: &F,
+        scene: &Scene,
+    ) -> Result<(), RenderError> {
+        if self.config.checkpoint_every > 0
+            && self.step.is_multiple_of(self.config.checkpoint_every)
+            && let Some(path) = &self.config.checkpoint_path
         {
-            FieldCheckpoint::of(&*field, checkpoint_meta(step, beta[0], scene)).save(path)?;
+            FieldCheckpoint::of(field, checkpoint_meta(self.step, self.beta[0], scene))
+                .save(path)?;
         }
+        Ok(())
     }
-    let train_secs = train_start.elapsed().as_secs_f64();
-    if let Some(path) = &config.checkpoint_path {
-        FieldCheckpoint::of(&*field, checkpoint_meta(step, beta[0], scene)).save(path)?;
-    }
-    let occupied_cells = match &sampler {
-        AnySampler::Occupancy(s) => Some(s.grid.count()),
-        AnySampler::Stratified(_) => None,
-    };
-    Ok(TrainReport {
-        field: field.kind().to_string(),
-        num_params: field.num_params(),
-        steps: step,
-        seconds: start.elapsed().as_secs_f64(),
-        setup_seconds,
-        rays: total_rays,
-        rays_per_second: total_rays as f64 / train_secs.max(1e-9),
-        beta: beta[0],
-        occupied_cells,
-        curve,
-        config: config.clone(),
-    })
-}
-
-/// Renders one ray: `(edge value, depth)` with the given sampler (deterministic samples).
-pub(crate) fn render_segment<F: Field>(
-    field: &F,
-    beta: f32,
-    seg: &RaySegment,
-    sampler: &dyn Sampler,
-    buf: &mut RenderBuf<F::Tape>,
-) -> (f32, f32) {
-    buf.ts.clear();
-    buf.deltas.clear();
-    sampler.sample(seg, None, &mut buf.ts, &mut buf.deltas);
-    let m = buf.ts.len();
-    buf.pos.clear();
-    buf.pos.extend(buf.ts.iter().map(|&t| seg.at(t)));
-    buf.dirs.clear();
-    buf.dirs.resize(m, seg.dir);
-    buf.edge.resize(m, 0.0);
-    buf.gray.resize(m, 0.0);
-    buf.sigma.resize(m, 0.0);
-    buf.w.resize(m, 0.0);
-    field.forward(
-        &buf.pos,
-        &buf.dirs,
-        &mut buf.edge,
-        &mut buf.gray,
-        &mut buf.tape,
-    );
-    for i in 0..m {
-        buf.sigma[i] = model::density(buf.edge[i], beta);
-    }
-    composite(&buf.sigma, &buf.gray, &buf.deltas, &buf.ts, &mut buf.w)
-}
-
-/// Scratch buffers of [`render_segment`].
-#[derive(Default)]
-pub(crate) struct RenderBuf<T> {
-    ts: Vec<f32>,
-    deltas: Vec<f32>,
-    pos: Vec<[f32; 3]>,
-    dirs: Vec<[f32; 3]>,
-    edge: Vec<f32>,
-    gray: Vec<f32>,
-    sigma: Vec<f32>,
-    w: Vec<f32>,
-    tape: T,
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::LrSchedule;
     use crate::synthetic::wire_cube_scene;
+    use nef_field::Field;
     use nef_field::VoxelConfig;
 
     fn small_config() -> TrainConfig {
@@ -888,21 +728,21 @@ mod tests {
         let cfg = small_config();
         let mut a = small_field();
         let mut calls = 0;
-        let ra = train(&scene, &mut a, &cfg, |_| calls += 1).unwrap();
+        let ra = train(&scene, &mut a, &cfg, |_| calls += 1).unwrap().report;
         assert_eq!(calls, 60);
         assert_eq!(ra.steps, 60);
         let first = ra.curve[0].loss;
         let last = ra.final_loss().unwrap();
         assert!(last < 0.7 * first, "loss {first} -> {last}");
         let mut b = small_field();
-        let rb = train(&scene, &mut b, &cfg, |_| {}).unwrap();
+        let rb = train(&scene, &mut b, &cfg, |_| {}).unwrap().report;
         let la: Vec<f32> = ra.curve.iter().map(|r| r.loss).collect();
         let lb: Vec<f32> = rb.curve.iter().map(|r| r.loss).collect();
         assert_eq!(la, lb, "same seed and chunks must give the same losses");
         assert_eq!(a.params(), b.params());
         // The report serialises.
         let d = tempfile::tempdir().unwrap();
-        ra.write_json(&d.path().join("train.json")).unwrap();
+        ra.write_json(d.path().join("train.json")).unwrap();
         let v: serde_json::Value =
             serde_json::from_slice(&std::fs::read(d.path().join("train.json")).unwrap()).unwrap();
         assert_eq!(v["steps"], 60);
@@ -944,7 +784,7 @@ mod tests {
             [0.5, 0.5, 0.5],
         ]
         .to_vec();
-        let r = train(&scene, &mut f, &cfg, |_| {}).unwrap();
+        let r = train(&scene, &mut f, &cfg, |_| {}).unwrap().report;
         // It sits on a plateau for about 190 steps, then finds the edges.
         let first = r.curve[0].loss;
         let tail = &r.curve[r.curve.len() - 20..];
@@ -974,11 +814,12 @@ mod tests {
         };
         let mut f = small_field();
         train(&scene, &mut f, &cfg, |_| {}).unwrap();
-        let (ck, q) = nef_field::load_density_field(&path).unwrap();
-        assert_eq!(ck.kind, "voxel");
-        assert_eq!(ck.meta["step"], 4);
+        let (q, meta) = AnyField::load(&path).unwrap();
+        assert!(matches!(q, AnyField::Voxel(_)));
+        assert_eq!(meta.step, 4);
+        assert_eq!(meta.bounds, Some(scene.bounds));
         let (mut e1, mut e2) = ([0.0], [0.0]);
-        q.density(&[[0.25, 0.25, 0.5]], &mut e1);
+        nef_field::EdgeDensity::density(&q, &[[0.25, 0.25, 0.5]], &mut e1);
         f.edge_density(&[[0.25, 0.25, 0.5]], &mut e2);
         assert_eq!(e1, e2);
     }
@@ -1099,7 +940,7 @@ mod tests {
             ..small_config()
         };
         let mut f = small_field();
-        let r = train(&scene, &mut f, &cfg, |_| {}).unwrap();
+        let r = train(&scene, &mut f, &cfg, |_| {}).unwrap().report;
         assert!(r.steps >= 1);
         assert!(r.seconds < 30.0, "{}", r.seconds);
     }

@@ -1,20 +1,19 @@
-//! Whole-view renders for inspection (edge and depth maps as PNG) and threshold extraction of
-//! edge points on a grid.
+//! Whole-view renders for inspection (edge and depth maps as PNG).
 
 use std::path::Path;
 
-use nef_field::{EdgeDensity, Field};
-use nef_geometry::{Aabb, Camera, Point3};
+use nef_field::Field;
+use nef_geometry::{Aabb, Camera};
 use rayon::prelude::*;
 
 use crate::RenderError;
+use crate::march::{RenderBuf, render_segment};
 use crate::rays::segment_of;
 use crate::sampler::Sampler;
-use crate::train::{RenderBuf, render_segment};
 
 /// A rendered view: per-pixel edge value and expected depth (0 where nothing was hit).
 #[derive(Debug, Clone, PartialEq)]
-pub struct ViewRender {
+pub struct FieldRender {
     /// Width in pixels.
     pub width: u32,
     /// Height in pixels.
@@ -35,7 +34,7 @@ pub fn render_view<F: Field>(
     near: f32,
     far: f32,
     sampler: &dyn Sampler,
-) -> ViewRender {
+) -> FieldRender {
     let (w, h) = (camera.width(), camera.height());
     let rows: Vec<(Vec<f32>, Vec<f32>)> = (0..h)
         .into_par_iter()
@@ -51,7 +50,7 @@ pub fn render_view<F: Field>(
             (e, d)
         })
         .collect();
-    let mut out = ViewRender {
+    let mut out = FieldRender {
         width: w,
         height: h,
         edge: Vec::with_capacity((w * h) as usize),
@@ -85,7 +84,7 @@ pub fn write_gray_png(
         .iter()
         .map(|&v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
         .collect();
-    nef_cloud::write_atomic(path, |w| {
+    nef_io::write_atomic(path, |w| {
         image::codecs::png::PngEncoder::new(w)
             .write_image(&bytes, width, height, image::ExtendedColorType::L8)
             .map_err(std::io::Error::other)
@@ -93,7 +92,7 @@ pub fn write_gray_png(
     Ok(())
 }
 
-impl ViewRender {
+impl FieldRender {
     /// Writes `edge.png` and `depth.png` (depth mapped from `[near, far]` to white..black,
     /// empty pixels black) with the given file stem prefix into `dir`.
     pub fn write_pngs(
@@ -129,39 +128,4 @@ impl ViewRender {
             &d,
         )
     }
-}
-
-/// The vertices of a `resolution^3` grid over `bounds` whose edge density exceeds
-/// `threshold` (world frame): NEF's point extraction, without its index quirks.
-pub fn extract_points(
-    field: &dyn EdgeDensity,
-    bounds: &Aabb,
-    resolution: usize,
-    threshold: f32,
-) -> Vec<Point3<f64>> {
-    let n = resolution.max(2);
-    let step = bounds.extent() / (n - 1) as f64;
-    let slabs: Vec<Vec<Point3<f64>>> = (0..n)
-        .into_par_iter()
-        .map(|k| {
-            let mut pos = Vec::with_capacity(n * n);
-            for j in 0..n {
-                for i in 0..n {
-                    pos.push([
-                        (bounds.min.x + i as f64 * step.x) as f32,
-                        (bounds.min.y + j as f64 * step.y) as f32,
-                        (bounds.min.z + k as f64 * step.z) as f32,
-                    ]);
-                }
-            }
-            let mut e = vec![0.0f32; pos.len()];
-            field.density(&pos, &mut e);
-            pos.iter()
-                .zip(&e)
-                .filter(|(_, v)| **v > threshold)
-                .map(|(p, _)| Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])))
-                .collect()
-        })
-        .collect();
-    slabs.into_iter().flatten().collect()
 }

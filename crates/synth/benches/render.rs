@@ -1,7 +1,7 @@
 //! Rendering one 800x800 view (ray casting, shading) and its detector edge map.
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use nef_synth::{RenderOptions, Renderer, build, builtin_objects, detect_edges};
+use nef_synth::{RenderOptions, Renderer, build, builtin_objects, detector_edge_map};
 
 fn bench(c: &mut Criterion) {
     let objects = builtin_objects();
@@ -20,7 +20,9 @@ fn bench(c: &mut Criterion) {
         b.iter(|| renderer.render(&cams[7]))
     });
     let view = renderer.render(&cams[7]);
-    g.bench_function("detect_edges_800x800", |b| b.iter(|| detect_edges(&view)));
+    g.bench_function("detect_edges_800x800", |b| {
+        b.iter(|| detector_edge_map(&view))
+    });
     g.finish();
 }
 

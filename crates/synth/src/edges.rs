@@ -2,12 +2,12 @@
 //! that rasterise the visible ground-truth curves (for tests).
 
 use nef_curves::{Curve, CurveSet};
-use nef_data::{EdgeDetector, finish_response, gradient_response, smoothstep};
+use nef_data::{EdgeDetector, RgbImage, detect_edges_with_cue};
 use nef_geometry::Camera;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::{Renderer, ViewRender};
+use crate::{Renderer, SynthView};
 
 /// Relative second difference of inverse depth where the response starts / saturates
 /// (planes have exactly zero: 1/z is affine in pixel coordinates on a plane).
@@ -20,7 +20,7 @@ const SAMPLE_SPACING_PX: f64 = 0.25;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum EdgeMode {
-    /// [`detect_edges`] on the renders: silhouettes, creases and occlusion edges, soft
+    /// [`detector_edge_map`] on the renders: silhouettes, creases and occlusion edges, soft
     /// values a few pixels wide, like PiDiNet's maps.
     #[default]
     Detector,
@@ -32,13 +32,17 @@ pub enum EdgeMode {
 /// the RGB composited on black, (b) the alpha gradient (silhouettes) and (c) the relative
 /// second difference of inverse depth (occlusion edges and creases between faces that
 /// happen to shade alike), then a 3x3 binomial blur. Ridges are 2-4 pixels wide.
-pub fn detect_edges(view: &ViewRender) -> Vec<f32> {
+pub fn detector_edge_map(view: &SynthView) -> Vec<f32> {
     let (w, h) = (view.width as usize, view.height as usize);
     let px = &view.pixels;
-    let rgba = view.rgba();
+    let img = RgbImage {
+        width: view.width,
+        height: view.height,
+        data: view.rgba(),
+    };
     // The shipped maps imitate PiDiNet's: coarse colour thresholds.
     let det = EdgeDetector::coarse();
-    let mut raw = gradient_response(w, h, &rgba, &det);
+    let mut cue = vec![0.0f32; w * h];
     let inv_depth = |i: isize, j: isize| {
         let i = i.clamp(0, w as isize - 1) as usize;
         let j = j.clamp(0, h as isize - 1) as usize;
@@ -49,7 +53,7 @@ pub fn detect_edges(view: &ViewRender) -> Vec<f32> {
             0.0
         }
     };
-    raw.par_chunks_mut(w.max(1))
+    cue.par_chunks_mut(w.max(1))
         .enumerate()
         .for_each(|(j, row)| {
             let j = j as isize;
@@ -59,11 +63,21 @@ pub fn detect_edges(view: &ViewRender) -> Vec<f32> {
                 if w0 > 0.0 {
                     let dx = (inv_depth(i - 1, j) - 2.0 * w0 + inv_depth(i + 1, j)).abs();
                     let dy = (inv_depth(i, j - 1) - 2.0 * w0 + inv_depth(i, j + 1)).abs();
-                    *out = out.max(smoothstep(DEPTH_LO, DEPTH_HI, dx.max(dy) / w0));
+                    *out = smoothstep(DEPTH_LO, DEPTH_HI, dx.max(dy) / w0);
                 }
             }
         });
-    finish_response(&raw, w, h, det.gain)
+    match detect_edges_with_cue(&img, &det, &cue) {
+        Ok(map) => map.data,
+        // The cue is built at the image's size, so this cannot happen; no map beats a panic.
+        Err(_) => vec![0.0; w * h],
+    }
+}
+
+/// 0 below `lo`, 1 above `hi`, a cubic Hermite ramp between.
+fn smoothstep(lo: f32, hi: f32, v: f32) -> f32 {
+    let t = ((v - lo) / (hi - lo)).clamp(0.0, 1.0);
+    t * t * (3.0 - 2.0 * t)
 }
 
 /// Ideal edge map: every curve sampled every quarter pixel in the image, each sample kept

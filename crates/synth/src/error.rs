@@ -52,7 +52,7 @@ pub enum SynthError {
     Curves(#[from] nef_curves::CurveError),
     /// An atomic write failed.
     #[error(transparent)]
-    Cloud(#[from] nef_cloud::CloudError),
+    Write(#[from] nef_io::IoError),
 }
 
 impl SynthError {

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::json;
 
 use crate::{
-    EdgeMode, ObjectSpec, Renderer, SynthError, SynthObject, build, detect_edges, ideal_edges,
+    EdgeMode, ObjectSpec, Renderer, SynthError, SynthObject, build, detector_edge_map, ideal_edges,
     orbit_cameras,
 };
 
@@ -286,7 +286,7 @@ fn write_json(path: &Path, value: &serde_json::Value) -> Result<(), SynthError> 
         path: path.to_path_buf(),
         detail: e.to_string(),
     })?;
-    nef_cloud::write_atomic(path, |w| w.write_all(text.as_bytes()))?;
+    nef_io::write_atomic(path, |w| w.write_all(text.as_bytes()))?;
     Ok(())
 }
 
@@ -342,8 +342,8 @@ fn write_scene(
     }
     let gt = dir.join("gt");
     mkdir(&gt)?;
-    object.curves.write_json(&gt.join("curves.json"))?;
-    object.mesh.write_obj(&gt.join("mesh.obj"))?;
+    object.curves.write_json(gt.join("curves.json"))?;
+    object.mesh.write_obj(gt.join("mesh.obj"))?;
     let counts = object.curves.count_by_kind();
     write_json(
         &dir.join(SYNTH_JSON),
@@ -373,7 +373,7 @@ fn write_view(
 ) -> Result<(), SynthError> {
     let view = renderer.render(cam);
     let edges = match opts.edge_mode {
-        EdgeMode::Detector => detect_edges(&view),
+        EdgeMode::Detector => detector_edge_map(&view),
         EdgeMode::Ideal => ideal_edges(renderer, cam, &object.curves, opts.ideal_line_width),
     };
     let (w, h) = (view.width, view.height);

@@ -72,8 +72,9 @@ impl Mesh {
     }
 
     /// Writes a Wavefront OBJ (`v` and `f` lines), atomically.
-    pub fn write_obj(&self, path: &Path) -> Result<(), SynthError> {
-        nef_cloud::write_atomic(path, |w| {
+    pub fn write_obj(&self, path: impl AsRef<Path>) -> Result<(), SynthError> {
+        let path = path.as_ref();
+        nef_io::write_atomic(path, |w| {
             writeln!(w, "# written by nef-synth")?;
             for v in &self.vertices {
                 writeln!(w, "v {} {} {}", v.x, v.y, v.z)?;

@@ -31,7 +31,7 @@ pub struct Pixel {
 
 /// A rendered view, row-major.
 #[derive(Debug, Clone)]
-pub struct ViewRender {
+pub struct SynthView {
     /// Width in pixels.
     pub width: u32,
     /// Height in pixels.
@@ -40,7 +40,7 @@ pub struct ViewRender {
     pub pixels: Vec<Pixel>,
 }
 
-impl ViewRender {
+impl SynthView {
     /// 8-bit RGBA, transparent background.
     pub fn rgba8(&self) -> Vec<u8> {
         self.pixels
@@ -126,7 +126,7 @@ impl Renderer {
 
     /// Renders one view: one ray per pixel centre, Lambert shading plus ambient with the
     /// three camera-fixed lights, both cores over rows.
-    pub fn render(&self, camera: &Camera) -> ViewRender {
+    pub fn render(&self, camera: &Camera) -> SynthView {
         let (w, h) = (camera.width(), camera.height());
         let mut pixels = vec![Pixel::default(); w as usize * h as usize];
         let rot_t = camera.pose.rotation().transpose();
@@ -163,7 +163,7 @@ impl Renderer {
                     };
                 }
             });
-        ViewRender {
+        SynthView {
             width: w,
             height: h,
             pixels,

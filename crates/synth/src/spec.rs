@@ -35,7 +35,8 @@ impl ObjectSpec {
     }
 
     /// Reads a spec file.
-    pub fn read_json(path: &Path) -> Result<Self, SynthError> {
+    pub fn read_json(path: impl AsRef<Path>) -> Result<Self, SynthError> {
+        let path = path.as_ref();
         let s = std::fs::read_to_string(path).map_err(|e| SynthError::io(path, e))?;
         Self::from_json_str(&s, path)
     }

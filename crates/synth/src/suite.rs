@@ -40,6 +40,18 @@ pub struct SuiteEntry {
     pub line_only: bool,
 }
 
+/// A generated scene of a suite, as `nef synth --json` lists it and `cargo xtask eval`
+/// reads it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SuiteScene {
+    /// The object's name.
+    pub name: String,
+    /// The scene folder (ABC-NEF layout).
+    pub dir: PathBuf,
+    /// Whether the object has only straight sharp edges.
+    pub line_only: bool,
+}
+
 /// A benchmark suite: named objects and the render options to generate them with.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Suite {
@@ -55,7 +67,8 @@ impl Suite {
     /// Reads a suite file: `{"format": "nef-synth-suite", "name": ..., "render": {...},
     /// "objects": [{"file": "objects/box.json", "line_only": true}, ...]}`, spec paths
     /// relative to the suite file. Object names must be unique.
-    pub fn read(path: &Path) -> Result<Self, SynthError> {
+    pub fn read(path: impl AsRef<Path>) -> Result<Self, SynthError> {
+        let path = path.as_ref();
         let text = std::fs::read_to_string(path).map_err(|e| SynthError::io(path, e))?;
         let parse = |detail: String| SynthError::Parse {
             path: path.to_path_buf(),

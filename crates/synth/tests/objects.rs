@@ -379,7 +379,7 @@ fn spec_and_suite_files_report_the_bad_file() {
         msg.contains("weird.json") && msg.contains("klein_bottle"),
         "{msg}"
     );
-    let missing = ObjectSpec::read_json(&dir.path().join("nope.json"))
+    let missing = ObjectSpec::read_json(dir.path().join("nope.json"))
         .unwrap_err()
         .to_string();
     assert!(missing.contains("nope.json"), "{missing}");

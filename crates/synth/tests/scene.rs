@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use nalgebra::Point3;
 use nef_data::{LoadOptions, Split, load_scene};
 use nef_synth::{
-    EdgeMode, ObjectSpec, RenderOptions, Renderer, SynthError, builtin_objects, detect_edges,
+    EdgeMode, ObjectSpec, RenderOptions, Renderer, SynthError, builtin_objects, detector_edge_map,
     generate, generate_cached,
 };
 
@@ -95,7 +95,7 @@ fn check_small_scene(name: &str) {
         assert_eq!(rgb.get(0, 0)[3], 0.0, "background is transparent");
     }
     // Ground truth loads through the evaluator's loader (gt/curves.json).
-    let gt = nef_eval::load_ground_truth(&out.join("gt"), None).unwrap();
+    let gt = nef_eval::load_ground_truth(out.join("gt"), None).unwrap();
     assert!(!gt.nef.is_empty() && !gt.strict.is_empty());
 
     // Visible ground-truth points land on bright pixels of the ideal edge maps.
@@ -142,7 +142,7 @@ fn detector_finds_the_silhouette_and_creases() {
     let renderer = Renderer::new(&obj.mesh);
     for cam in cams.iter().step_by(7) {
         let view = renderer.render(cam);
-        let edges = detect_edges(&view);
+        let edges = detector_edge_map(&view);
         let w = 128usize;
         let (mut boundary, mut found) = (0, 0);
         for j in 1..127 {
@@ -324,7 +324,7 @@ fn cameras_follow_abc_nef_conventions() {
 /// Pixels of a render whose step detector response is strong away from the silhouette and
 /// from the projected sharp curves (a 4 px margin): facet edges of a curved face.
 fn inner_edge_pixels(
-    view: &nef_synth::ViewRender,
+    view: &nef_synth::SynthView,
     cam: &nef_geometry::Camera,
     curves: &nef_curves::CurveSet,
 ) -> usize {

@@ -35,7 +35,7 @@ fn suite_matches_builtins() {
         )
         .unwrap();
     }
-    let suite = Suite::read(&dir.join("suite.json")).unwrap();
+    let suite = Suite::read(dir.join("suite.json")).unwrap();
     suite.check().unwrap();
     let specs: Vec<_> = suite.objects.iter().map(|e| e.spec.clone()).collect();
     assert_eq!(specs, builtin_objects());

@@ -54,20 +54,26 @@ mod thin;
 use std::time::{Duration, Instant};
 
 use nalgebra::Point3;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::{Curve, CurveEnd, CurveError, CurveSet, End, Junction, KindCounts};
 use index::P3;
 
 /// Something that turns 3D edge points (world frame) into curves. The
-/// default implementation is [`NefFitter`]; other fitters can slot in
-/// wherever a `&dyn CurveFitter` is taken.
+/// default implementation is [`NefFitter`]; other fitters slot in wherever a
+/// `&dyn CurveFitter` is taken (`nef_pipeline::reconstruct_with`).
 pub trait CurveFitter {
-    /// Fits curves to `points`.
+    /// Fits curves to `points`, reporting progress to `progress` (on the
+    /// calling thread; a fitter may report nothing). A fitter that does not
+    /// measure some of [`FitStats`] leaves them at their defaults.
     ///
     /// # Errors
     /// Whatever the fitter refuses: see [`fit`] for the default one.
-    fn fit(&self, points: &[Point3<f64>]) -> Result<CurveSet, CurveError>;
+    fn fit(
+        &self,
+        points: &[Point3<f64>],
+        progress: &mut dyn FnMut(FitProgress),
+    ) -> Result<FitOutput, CurveError>;
 }
 
 /// The default fitter: [`fit`] with a configuration.
@@ -85,8 +91,12 @@ impl NefFitter {
 }
 
 impl CurveFitter for NefFitter {
-    fn fit(&self, points: &[Point3<f64>]) -> Result<CurveSet, CurveError> {
-        fit(points, &self.config).map(|o| o.curves)
+    fn fit(
+        &self,
+        points: &[Point3<f64>],
+        progress: &mut dyn FnMut(FitProgress),
+    ) -> Result<FitOutput, CurveError> {
+        fit_with_progress(points, &self.config, progress)
     }
 }
 
@@ -96,7 +106,7 @@ impl CurveFitter for NefFitter {
 /// [`FitConfig::default`] is the best setting measured (see
 /// `docs/curve-fitting.md`); [`FitConfig::original`] reproduces the original
 /// NEF fitter.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FitConfig {
     /// Seed of every random choice: the same seed gives the same curves.
     pub seed: u64,
@@ -114,7 +124,7 @@ pub struct FitConfig {
 }
 
 /// Thinning: project each point onto the principal line of its neighbours.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ThinningConfig {
     /// Neighbourhood radius (spacings); about the tube's radius or more.
     pub radius: f64,
@@ -123,7 +133,8 @@ pub struct ThinningConfig {
 }
 
 /// How stage 1 starts each line.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind")]
 pub enum LineInit {
     /// The original: both ends at the centroid of the remaining points,
     /// then [`Stage1Config::steps`] Adam steps against all remaining points.
@@ -155,7 +166,8 @@ pub enum LineInit {
 }
 
 /// How many samples each curve gets in stage 2.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum SampleCount {
     /// The same number on every curve (the original: 100).
     Fixed(usize),
@@ -171,7 +183,7 @@ pub enum SampleCount {
 }
 
 /// Stage 1 settings.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Stage1Config {
     /// How each line starts.
     pub init: LineInit,
@@ -198,7 +210,7 @@ pub struct Stage1Config {
 }
 
 /// Stage 2 settings.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Stage2Config {
     /// Adam steps.
     pub steps: usize,
@@ -231,7 +243,7 @@ pub struct Stage2Config {
 }
 
 /// Clean-up settings.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct CleanupConfig {
     /// A curve needs at least this many points whose nearest curve it is
     /// (within `support_radius`).
@@ -526,7 +538,7 @@ pub enum FitProgress {
 }
 
 /// Wall-clock time of each stage, in seconds.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct StageTimes {
     /// Checks, spacing estimate and thinning.
     pub prepare: f64,
@@ -541,7 +553,7 @@ pub struct StageTimes {
 }
 
 /// What a fit produced besides the curves.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct FitStats {
     /// Input points.
     pub points: usize,
@@ -782,7 +794,7 @@ pub fn estimate_spacing(points: &[Point3<f64>]) -> Result<f64, CurveError> {
 ///
 /// # Errors
 /// As [`estimate_spacing`], plus [`CurveError::InvalidConfig`].
-pub fn thin_points(
+pub fn thin_to_centrelines(
     points: &[Point3<f64>],
     config: &ThinningConfig,
     spacing: Option<f64>,

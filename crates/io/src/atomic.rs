@@ -5,7 +5,7 @@ use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use crate::CloudError;
+use crate::IoError;
 
 /// Writes a file atomically: `f` writes into a temporary file in the same
 /// folder as `path`, which is then renamed over `path`.
@@ -19,7 +19,7 @@ use crate::CloudError;
 /// The writer handed to `f` is buffered; `f` need not flush it.
 ///
 /// # Errors
-/// [`CloudError::Io`] naming `path` when the temporary file cannot be created,
+/// An [`IoError`] naming `path` when the temporary file cannot be created,
 /// `f` fails, or the rename fails (for example when `path` is a folder).
 ///
 /// # Example
@@ -27,14 +27,15 @@ use crate::CloudError;
 /// use std::io::Write;
 /// let dir = tempfile::tempdir().unwrap();
 /// let path = dir.path().join("hello.txt");
-/// nef_cloud::write_atomic(&path, |w| w.write_all(b"hello\n")).unwrap();
+/// nef_io::write_atomic(&path, |w| w.write_all(b"hello\n")).unwrap();
 /// assert_eq!(std::fs::read_to_string(&path).unwrap(), "hello\n");
 /// ```
 pub fn write_atomic(
-    path: &Path,
+    path: impl AsRef<Path>,
     f: impl FnOnce(&mut dyn Write) -> io::Result<()>,
-) -> Result<(), CloudError> {
-    let err = |e| CloudError::io(path, e);
+) -> Result<(), IoError> {
+    let path = path.as_ref();
+    let err = |e| IoError::new(path, e);
     let file_name = path.file_name().ok_or_else(|| {
         err(io::Error::new(
             io::ErrorKind::InvalidInput,
@@ -123,10 +124,8 @@ mod tests {
     fn missing_folder_and_folder_target_are_errors() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("no/such/dir/out.txt");
-        assert!(matches!(
-            write_atomic(&p, |w| w.write_all(b"x")),
-            Err(CloudError::Io { .. })
-        ));
+        let e = write_atomic(&p, |w| w.write_all(b"x")).unwrap_err();
+        assert_eq!(e.path, p);
         let sub = dir.path().join("sub");
         fs::create_dir(&sub).unwrap();
         assert!(write_atomic(&sub, |w| w.write_all(b"x")).is_err());

@@ -7,11 +7,9 @@ use nef_geometry::{Convention, Intrinsics, Pose};
 use serde::Deserialize;
 
 use crate::DataError;
+use crate::frames::{CameraSpec, FrameSpec, Parsed, check_near_far, file_name_of, parse_aabb};
 use crate::json::{JsonMatrix, read_json, to_matrix, to_matrix3_or_4};
-use crate::scene::{
-    CameraSpec, EdgeMaps, FrameSpec, LoadOptions, Parsed, Split, check_near_far, file_name_of,
-    parse_aabb,
-};
+use crate::options::{EdgeMaps, LoadOptions, Split};
 
 pub(crate) const META_JSON: &str = "meta_data.json";
 const COLOR_DIR: &str = "color";
@@ -38,6 +36,11 @@ struct Frame {
     rgb_path: String,
     camtoworld: JsonMatrix,
     intrinsics: JsonMatrix,
+}
+
+/// An EMAP folder has `meta_data.json`.
+pub(crate) fn detect(root: &Path) -> bool {
+    root.join(META_JSON).is_file()
 }
 
 pub(crate) fn parse(root: &Path, opts: &LoadOptions) -> Result<Parsed, DataError> {

@@ -7,8 +7,9 @@ use nef_geometry::{Aabb, Convention, Intrinsics, Pose};
 use serde::Deserialize;
 
 use crate::DataError;
+use crate::frames::{CameraSpec, FrameSpec, Parsed, check_near_far, parse_aabb};
 use crate::json::{JsonMatrix, read_json, to_matrix};
-use crate::scene::{CameraSpec, FrameSpec, LoadOptions, Parsed, Split, check_near_far, parse_aabb};
+use crate::options::{LoadOptions, Split};
 
 pub(crate) const TRAIN_JSON: &str = "transforms_train.json";
 pub(crate) const VAL_JSON: &str = "transforms_val.json";
@@ -33,6 +34,11 @@ struct Frame {
     file_path: String,
     transform_matrix: JsonMatrix,
     camera_intrinsics: Option<JsonMatrix>,
+}
+
+/// A NeRF-layout folder has `transforms_train.json`.
+pub(crate) fn detect(root: &Path) -> bool {
+    root.join(TRAIN_JSON).is_file()
 }
 
 pub(crate) fn parse(root: &Path, opts: &LoadOptions) -> Result<Parsed, DataError> {

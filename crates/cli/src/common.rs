@@ -1,0 +1,112 @@
+//! Arguments shared by several subcommands, each validated once.
+
+use std::path::PathBuf;
+
+use anyhow::{Result, bail};
+use clap::Args;
+use nef_data::{EdgeDetector, EdgeMaps};
+use nef_field::FieldKind;
+use nef_render::TrainConfig;
+
+/// Where the training edge maps come from (`--edges`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum EdgesArg {
+    /// Detect them on the renders when the scene's colour images have a transparent
+    /// background (renders of an isolated object, as in ABC-NEF); otherwise read the maps.
+    #[default]
+    Auto,
+    /// Read the scene's edge-map files (PiDiNet's in ABC-NEF).
+    Files,
+    /// Always detect them on the colour images.
+    Detect,
+}
+
+impl EdgesArg {
+    /// The loader's setting.
+    pub fn maps(self) -> EdgeMaps {
+        match self {
+            EdgesArg::Auto => EdgeMaps::Auto(EdgeDetector::default()),
+            EdgesArg::Files => EdgeMaps::Files,
+            EdgesArg::Detect => EdgeMaps::Detect(EdgeDetector::default()),
+        }
+    }
+}
+
+/// The scene to train on and how to read it.
+#[derive(Debug, Args)]
+pub struct SceneArgs {
+    /// Scene folder (ABC-NEF / NeRF layout or EMAP layout).
+    #[arg(long, value_name = "DIR")]
+    pub scene: PathBuf,
+    /// Width the edge maps are resized to for training.
+    #[arg(long, default_value_t = 400)]
+    pub resolution: u32,
+    /// Where the edge maps come from.
+    #[arg(long, value_enum, default_value_t = EdgesArg::Auto)]
+    pub edges: EdgesArg,
+}
+
+impl SceneArgs {
+    /// Checks what the user typed.
+    pub fn validate(&self) -> Result<()> {
+        if self.resolution == 0 {
+            bail!("--resolution must be at least 1 pixel");
+        }
+        Ok(())
+    }
+}
+
+/// Which field to train, for how long, from which seed.
+#[derive(Debug, Args)]
+pub struct TrainingArgs {
+    /// Which field to fit.
+    #[arg(long, default_value = "voxel", value_parser = field_kind_parser())]
+    pub field: FieldKind,
+    /// Training steps (default: the field's recipe).
+    #[arg(long, conflicts_with = "seconds")]
+    pub steps: Option<u64>,
+    /// Training time budget in seconds, instead of a step count.
+    #[arg(long)]
+    pub seconds: Option<f64>,
+    /// Seed of every random choice.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+impl TrainingArgs {
+    /// Checks what the user typed.
+    pub fn validate(&self) -> Result<()> {
+        if self.steps == Some(0) {
+            bail!("--steps must be at least 1");
+        }
+        if let Some(s) = self.seconds
+            && !(s.is_finite() && s > 0.0)
+        {
+            bail!("--seconds must be a positive number, got {s}");
+        }
+        Ok(())
+    }
+
+    /// The field's recipe with the budget and seed given.
+    pub fn train_config(&self) -> TrainConfig {
+        let mut cfg = TrainConfig::for_kind(self.field);
+        cfg.seed = self.seed;
+        if let Some(s) = self.steps {
+            cfg.steps = Some(s);
+            cfg.seconds = None;
+        }
+        if let Some(s) = self.seconds {
+            cfg.seconds = Some(s);
+            cfg.steps = None;
+        }
+        cfg
+    }
+}
+
+/// The `--field` values, with their descriptions, from nef-field's list of kinds.
+fn field_kind_parser() -> impl clap::builder::TypedValueParser<Value = FieldKind> {
+    use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
+    PossibleValuesParser::new(FieldKind::ALL.map(|k| PossibleValue::new(k.name()).help(k.about())))
+        // Only the names above get here, and each parses.
+        .map(|s| s.parse::<FieldKind>().unwrap_or(FieldKind::Voxel))
+}

@@ -1,0 +1,10 @@
+#![doc = include_str!("../README.md")]
+#![warn(missing_docs)]
+
+mod atomic;
+mod error;
+mod staging;
+
+pub use atomic::write_atomic;
+pub use error::IoError;
+pub use staging::StagedDir;
