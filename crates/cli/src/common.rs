@@ -32,6 +32,23 @@ impl EdgesArg {
     }
 }
 
+/// What `nef train` and `nef reconstruct` share: the scene and the training.
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    #[command(flatten)]
+    pub scene: SceneArgs,
+    #[command(flatten)]
+    pub training: TrainingArgs,
+}
+
+impl RunArgs {
+    /// Checks what the user typed.
+    pub fn validate(&self) -> Result<()> {
+        self.scene.validate()?;
+        self.training.validate()
+    }
+}
+
 /// The scene to train on and how to read it.
 #[derive(Debug, Args)]
 pub struct SceneArgs {

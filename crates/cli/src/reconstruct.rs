@@ -8,14 +8,12 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use nef_pipeline::{ReconstructConfig, ReconstructReport, Stage, StageProgress};
 
-use crate::common::{SceneArgs, TrainingArgs};
+use crate::common::RunArgs;
 
 #[derive(Debug, Args)]
 pub struct ReconstructArgs {
     #[command(flatten)]
-    pub scene: SceneArgs,
-    #[command(flatten)]
-    pub training: TrainingArgs,
+    pub run: RunArgs,
     /// Output folder (curves.json, curves.obj, points.ply, previews, train.json, report.json).
     #[arg(short, long, value_name = "OUT")]
     pub output: PathBuf,
@@ -35,13 +33,12 @@ pub struct ReconstructArgs {
 }
 
 fn config(args: &ReconstructArgs) -> Result<ReconstructConfig> {
-    args.scene.validate()?;
-    args.training.validate()?;
+    args.run.validate()?;
     Ok(ReconstructConfig {
-        resolution: Some(args.scene.resolution),
-        edges: args.scene.edges.maps(),
-        field: args.training.field,
-        train: args.training.train_config(),
+        resolution: Some(args.run.scene.resolution),
+        edges: args.run.scene.edges.maps(),
+        field: args.run.training.field,
+        train: args.run.training.train_config(),
         gt_dir: args.gt.clone(),
         evaluate: !args.no_eval,
         keep_field: args.keep_field,
@@ -92,8 +89,8 @@ pub fn run_pipeline(
 
 pub fn run(args: &ReconstructArgs, quiet: bool) -> Result<()> {
     let cfg = config(args)?;
-    let report = run_pipeline(&args.scene.scene, &args.output, &cfg, quiet)
-        .with_context(|| format!("reconstructing {}", args.scene.scene.display()))?;
+    let report = run_pipeline(&args.run.scene.scene, &args.output, &cfg, quiet)
+        .with_context(|| format!("reconstructing {}", args.run.scene.scene.display()))?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {

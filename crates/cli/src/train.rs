@@ -10,14 +10,12 @@ use nef_render::{
     Progress, TrainReport, field_for_scene, render_sampler, render_view, train, write_gray_png,
 };
 
-use crate::common::{EdgesArg, SceneArgs, TrainingArgs};
+use crate::common::{EdgesArg, RunArgs};
 
 #[derive(Debug, Args)]
 pub struct TrainArgs {
     #[command(flatten)]
-    pub scene: SceneArgs,
-    #[command(flatten)]
-    pub training: TrainingArgs,
+    pub run: RunArgs,
     /// Output folder: field.nef, train.json and PNG renders of a validation view.
     #[arg(short, long, value_name = "OUT")]
     pub output: PathBuf,
@@ -27,20 +25,19 @@ pub struct TrainArgs {
 }
 
 pub fn run(args: &TrainArgs, quiet: bool) -> Result<()> {
-    args.scene.validate()?;
-    args.training.validate()?;
+    args.run.validate()?;
     let opts = LoadOptions {
-        resolution: Some(args.scene.resolution),
-        edges: args.scene.edges.maps(),
+        resolution: Some(args.run.scene.resolution),
+        edges: args.run.scene.edges.maps(),
         ..LoadOptions::default()
     };
-    let scene = load_scene(&args.scene.scene, &opts)
-        .with_context(|| format!("loading the scene {}", args.scene.scene.display()))?;
+    let scene = load_scene(&args.run.scene.scene, &opts)
+        .with_context(|| format!("loading the scene {}", args.run.scene.scene.display()))?;
     std::fs::create_dir_all(&args.output)
         .with_context(|| format!("creating the output folder {}", args.output.display()))?;
-    let mut config = args.training.train_config();
+    let mut config = args.run.training.train_config();
     config.checkpoint_path = Some(args.output.join("field.nef"));
-    let mut field = field_for_scene(args.training.field, &scene, args.training.seed)?;
+    let mut field = field_for_scene(args.run.training.field, &scene, args.run.training.seed)?;
 
     let bar = if quiet {
         indicatif::ProgressBar::hidden()
@@ -74,7 +71,7 @@ pub fn run(args: &TrainArgs, quiet: bool) -> Result<()> {
         report,
         sampler.as_ref(),
         &args.output,
-        args.scene.edges,
+        args.run.scene.edges,
     )?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(report)?);

@@ -182,6 +182,7 @@ pub struct Trained {
 }
 
 /// Per-chunk buffers, reused across steps (no allocation in the steady state).
+#[derive(Default)]
 struct Chunk<T> {
     offsets: Vec<usize>,
     ts: Vec<f32>,
@@ -211,28 +212,9 @@ struct Chunk<T> {
 impl<T: Default> Chunk<T> {
     fn new(n_params: usize) -> Self {
         Self {
-            offsets: Vec::new(),
-            ts: Vec::new(),
-            deltas: Vec::new(),
-            positions: Vec::new(),
-            dirs: Vec::new(),
-            edge: Vec::new(),
-            gray: Vec::new(),
-            sigma: Vec::new(),
-            dsig_de: Vec::new(),
-            dsig_db: Vec::new(),
-            weights: Vec::new(),
-            d_sigma: Vec::new(),
-            d_edge: Vec::new(),
-            d_gray: Vec::new(),
-            tape: T::default(),
             grad: vec![0.0; n_params],
-            touched: Vec::new(),
             mask: vec![0; mask_words(n_params)],
-            sparse: false,
-            neg_samples: 0,
-            d_beta: 0.0,
-            losses: [0.0; 3],
+            ..Self::default()
         }
     }
 }

@@ -2,18 +2,17 @@
 #![warn(missing_docs)]
 
 mod builtin;
-mod bvh;
 mod edges;
 mod error;
 mod generate;
 mod mesh;
 mod object;
+mod raycast;
 mod render;
 mod spec;
 mod suite;
 
 pub use builtin::builtin_objects;
-pub use bvh::{Bvh, Hit};
 pub use edges::{EdgeMode, detector_edge_map, ideal_edges};
 pub use error::SynthError;
 pub use generate::{
@@ -22,6 +21,7 @@ pub use generate::{
 };
 pub use mesh::{CIRCLE_SEGMENTS, FILLET_SEGMENTS, Mesh, QUARTER_SEGMENTS};
 pub use object::{MAX_SIDES, Solid, SynthObject, build};
+pub use raycast::{Hit, RayCaster};
 pub use render::{DEFAULT_SMOOTH_ANGLE_DEG, Pixel, Renderer, SynthView, TARGET, orbit_cameras};
 pub use spec::{Bore, ObjectSpec, Shape, StackPart, Transform, UnionPart};
 pub use suite::{SUITE_FORMAT, Suite, SuiteEntry, SuiteScene};

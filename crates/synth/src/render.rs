@@ -4,7 +4,7 @@ use nalgebra::{Point3, Vector3};
 use nef_geometry::{Camera, Intrinsics, Pose, fibonacci_sphere};
 use rayon::prelude::*;
 
-use crate::{Bvh, Mesh, SynthError};
+use crate::{Mesh, RayCaster, SynthError};
 
 /// Where every camera looks (the centre of the unit cube).
 pub const TARGET: [f64; 3] = [0.5, 0.5, 0.5];
@@ -80,10 +80,10 @@ impl SynthView {
 /// suite's objects, which must stay visible, turns by 30.
 pub const DEFAULT_SMOOTH_ANGLE_DEG: f64 = 20.0;
 
-/// Renders views of one mesh (BVH and shading normals built once).
+/// Renders views of one mesh (ray caster and shading normals built once).
 #[derive(Debug, Clone)]
 pub struct Renderer {
-    bvh: Bvh,
+    caster: RayCaster,
     normals: Vec<Vector3<f64>>,
     /// Per triangle: its corners and their shading normals (`None`: flat-shaded).
     smooth: Option<Vec<SmoothTriangle>>,
@@ -113,15 +113,15 @@ impl Renderer {
         let smooth = (smooth_angle_deg > 0.0)
             .then(|| smooth_normals(mesh, &normals, smooth_angle_deg.to_radians().cos()));
         Self {
-            bvh: Bvh::new(mesh),
+            caster: RayCaster::new(mesh),
             normals,
             smooth,
         }
     }
 
-    /// The ray-casting hierarchy.
-    pub fn bvh(&self) -> &Bvh {
-        &self.bvh
+    /// The ray caster.
+    pub fn caster(&self) -> &RayCaster {
+        &self.caster
     }
 
     /// Renders one view: one ray per pixel centre, Lambert shading plus ambient with the
@@ -138,7 +138,7 @@ impl Renderer {
             .for_each(|(j, row)| {
                 for (i, px) in row.iter_mut().enumerate() {
                     let ray = camera.ray(i as u32, j as u32);
-                    let Some(hit) = self.bvh.cast(&ray.origin, &ray.dir, 0.0, f64::INFINITY) else {
+                    let Some(hit) = self.caster.cast(&ray.origin, &ray.dir, f64::INFINITY) else {
                         *px = Pixel {
                             color: [0.0; 3],
                             alpha: 0.0,
@@ -181,7 +181,7 @@ impl Renderer {
             return false;
         }
         let tol = 1e-6 * dist.max(1.0);
-        self.bvh.cast(&o, &(v / dist), 0.0, dist - tol).is_none()
+        !self.caster.hits(&o, &(v / dist), dist - tol)
     }
 }
 

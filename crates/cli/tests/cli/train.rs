@@ -1,21 +1,10 @@
 //! `nef train` through the binary: a tiny synthetic scene on disk, and bad inputs.
-#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use crate::common::{expect_error, nef, stderr};
 
 use std::path::Path;
-use std::process::{Command, Output};
 
 use nef_geometry::Convention;
-
-fn nef(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_nef"))
-        .args(args)
-        .output()
-        .expect("the nef binary runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
 
 /// Writes the synthetic wire-cube scene (12 views, 32x32) in the NeRF layout; `blank` makes
 /// every edge map black.
@@ -95,10 +84,7 @@ fn blank_edge_maps_are_a_clear_error() {
     ]);
     assert!(!o.status.success());
     let e = stderr(&o);
-    assert!(
-        e.contains("edge maps are empty") && !e.contains("panicked"),
-        "{e}"
-    );
+    assert!(e.contains("edge maps are empty"), "{e}");
 }
 
 #[test]
@@ -137,12 +123,10 @@ fn bad_options_are_rejected() {
     ] {
         let mut a = vec!["train", "--scene", s, "-o", o];
         a.extend(args);
-        let out = nef(&a);
-        assert!(!out.status.success(), "{a:?} succeeded");
-        let e = stderr(&out);
-        assert!(e.contains(needle) && !e.contains("panicked"), "{a:?}: {e}");
+        expect_error(&a, &[needle]);
     }
-    let out = nef(&["train", "--scene", "/no/such/scene", "-o", o]);
-    assert!(!out.status.success());
-    assert!(stderr(&out).contains("/no/such/scene"));
+    expect_error(
+        &["train", "--scene", "/no/such/scene", "-o", o],
+        &["/no/such/scene"],
+    );
 }

@@ -1,19 +1,8 @@
 //! `nef eval` through the binary: output shapes and clear errors on bad input.
-#![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers may panic
+
+use crate::common::{expect_error, nef, stderr};
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn nef(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_nef"))
-        .args(args)
-        .output()
-        .expect("the nef binary runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
 
 /// A tiny ABC-style GT folder: one sharp line of length 1 along x (101 mesh vertices) in a
 /// unit bbox, so world = CAD units.
@@ -145,19 +134,6 @@ fn misses_are_written_as_ply() {
             .iter()
             .all(|&d| d > 0.02)
     );
-}
-
-fn expect_error(args: &[&str], needles: &[&str]) {
-    let o = nef(args);
-    assert!(!o.status.success(), "expected failure for {args:?}");
-    let e = stderr(&o);
-    assert!(!e.contains("panicked"), "panic for {args:?}: {e}");
-    for n in needles {
-        assert!(
-            e.contains(n),
-            "error for {args:?} should mention {n:?}: {e}"
-        );
-    }
 }
 
 #[test]

@@ -1,22 +1,11 @@
 //! `nef extract` through the binary: a small voxel field with one edge, and bad inputs.
-#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use crate::common::{expect_error, nef, stderr};
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 use nef_field::{CheckpointMeta, FieldCheckpoint, VoxelConfig, VoxelField};
 use nef_geometry::Aabb;
-
-fn nef(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_nef"))
-        .args(args)
-        .output()
-        .expect("the nef binary runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
 
 /// A 33^3 voxel field over the unit cube whose density is a Gaussian tube (sigma 0.04)
 /// around the segment (0.2, 0.5, 0.5) -> (0.8, 0.5, 0.5); `peak` scales it (0 = empty).
@@ -139,12 +128,7 @@ fn bad_inputs_fail_with_clear_messages() {
     let out = d.path().join("p.ply");
     let o = out.to_str().unwrap();
     let check = |args: &[&str], want: &[&str]| {
-        let r = nef(args);
-        assert!(!r.status.success(), "{args:?} succeeded");
-        let e = stderr(&r);
-        for w in want {
-            assert!(e.contains(w), "{args:?}: {e:?} lacks {w:?}");
-        }
+        expect_error(args, want);
         assert!(!out.exists());
     };
     // Missing checkpoint.
