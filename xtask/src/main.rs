@@ -42,6 +42,20 @@ enum Task {
         #[arg(long)]
         no_docs: bool,
     },
+    /// Fuzz every parser (release build of nef-fuzz): seeded mutations of the real files
+    /// under NEF_DATA (and of our own writers' files); failing inputs are saved as
+    /// regressions under crates/fuzz/regressions/.
+    Fuzz {
+        /// Mutated inputs per target.
+        #[arg(long, default_value_t = 1_000_000)]
+        inputs: usize,
+        /// Only this target.
+        #[arg(long)]
+        target: Option<String>,
+        /// Seed of the mutations.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
     /// Run the criterion benchmarks of every crate (or of one with -p).
     Bench {
         /// Only this package.
@@ -107,6 +121,19 @@ fn main() -> Result<()> {
             out,
             no_docs,
         } => eval::run(suite, filter.as_deref(), steps, &out, !no_docs),
+        Task::Fuzz {
+            inputs,
+            target,
+            seed,
+        } => {
+            let mut f = cargo();
+            f.args(["run", "--release", "-p", "nef-fuzz", "--"]);
+            f.args(["--inputs", &inputs.to_string(), "--seed", &seed.to_string()]);
+            if let Some(t) = target {
+                f.args(["--target", &t]);
+            }
+            run(f)
+        }
         Task::Bench { package } => {
             let mut b = cargo();
             b.arg("bench");

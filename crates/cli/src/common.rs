@@ -39,13 +39,31 @@ pub struct RunArgs {
     pub scene: SceneArgs,
     #[command(flatten)]
     pub training: TrainingArgs,
+    /// Continue a killed run into the same output folder from its last saved training
+    /// state (written every few seconds); a fresh run when there is none.
+    #[arg(long)]
+    pub resume: bool,
+    /// Seconds between two saves of the training state (what --resume continues from).
+    #[arg(long, value_name = "SECONDS", default_value_t = nef_render::DEFAULT_STATE_EVERY_SECONDS)]
+    pub state_every: f64,
 }
 
 impl RunArgs {
     /// Checks what the user typed.
     pub fn validate(&self) -> Result<()> {
         self.scene.validate()?;
-        self.training.validate()
+        self.training.validate()?;
+        if !(self.state_every.is_finite() && self.state_every >= 0.0) {
+            bail!("--state-every must be a non-negative number of seconds");
+        }
+        Ok(())
+    }
+
+    /// The training recipe with the budget, seed and state saving given.
+    pub fn train_config(&self) -> TrainConfig {
+        let mut cfg = self.training.train_config();
+        cfg.state_every_seconds = self.state_every;
+        cfg
     }
 }
 
@@ -61,6 +79,9 @@ pub struct SceneArgs {
     /// Where the edge maps come from.
     #[arg(long, value_enum, default_value_t = EdgesArg::Auto)]
     pub edges: EdgesArg,
+    /// Fail when any view is unusable (unreadable image, bad pose) instead of skipping it.
+    #[arg(long)]
+    pub strict: bool,
 }
 
 impl SceneArgs {

@@ -188,6 +188,11 @@ pub fn table(what: &str, gt: &GroundTruth, e: &Evaluation) -> String {
     use std::fmt::Write;
     let mut s = String::new();
     let _ = writeln!(s, "prediction: {what}");
+    let _ = writeln!(
+        s,
+        "ground truth: {}",
+        crate::reconstruct::gt_source_name(gt.source)
+    );
     if let Some(m) = &e.nef {
         let _ = writeln!(
             s,

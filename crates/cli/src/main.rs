@@ -78,7 +78,7 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", error_message(&e));
             ExitCode::FAILURE
         }
     }
@@ -87,4 +87,57 @@ fn main() -> ExitCode {
 /// The default ground-truth folder of a scene.
 fn default_gt_dir(scene: &std::path::Path) -> PathBuf {
     scene.join("gt")
+}
+
+/// The error and its causes, `: `-separated, each said once: a cause whose text the message
+/// so far already holds (many errors print their source inside their own message) is left
+/// out.
+fn error_message(e: &anyhow::Error) -> String {
+    let mut msg = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if msg.contains(&text) {
+            continue;
+        }
+        if !msg.is_empty() {
+            msg.push_str(": ");
+        }
+        msg.push_str(&text);
+    }
+    msg
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_cause_is_said_once() {
+        // Like nef-data's decode error: its message holds its source's.
+        #[derive(Debug)]
+        struct Decode {
+            path: String,
+            source: std::io::Error,
+        }
+        impl std::fmt::Display for Decode {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                write!(f, "{}: cannot decode image: {}", self.path, self.source)
+            }
+        }
+        impl std::error::Error for Decode {
+            fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+                Some(&self.source)
+            }
+        }
+        let inner = std::io::Error::other("unexpected end of file");
+        let e = anyhow::Error::new(Decode {
+            path: "5_colors.png".into(),
+            source: inner,
+        })
+        .context("loading the scene");
+        assert_eq!(
+            error_message(&e),
+            "loading the scene: 5_colors.png: cannot decode image: unexpected end of file"
+        );
+    }
 }

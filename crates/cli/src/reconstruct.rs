@@ -38,10 +38,12 @@ fn config(args: &ReconstructArgs) -> Result<ReconstructConfig> {
         resolution: Some(args.run.scene.resolution),
         edges: args.run.scene.edges.maps(),
         field: args.run.training.field,
-        train: args.run.training.train_config(),
+        train: args.run.train_config(),
         gt_dir: args.gt.clone(),
         evaluate: !args.no_eval,
         keep_field: args.keep_field,
+        strict: args.run.scene.strict,
+        resume: args.run.resume,
         ..ReconstructConfig::default()
     })
 }
@@ -120,12 +122,30 @@ pub fn summary(r: &ReconstructReport) -> String {
             nef_data::EdgeOrigin::Detected => "edges detected on the renders",
         }
     );
+    if !r.skipped_views.is_empty() {
+        let names: Vec<&str> = r.skipped_views.iter().map(|v| v.name.as_str()).collect();
+        let _ = writeln!(
+            s,
+            "skipped {} unusable view(s): {} (reasons in report.json)",
+            names.len(),
+            names.join(", ")
+        );
+    }
+    if r.resumed {
+        let _ = writeln!(s, "training resumed from the killed run's saved state");
+    }
     let _ = writeln!(
         s,
         "time: load {:.1} s, train {:.1} s, extract {:.1} s, fit {:.1} s, evaluate {:.1} s, write {:.1} s, total {:.1} s",
         t.load, t.train, t.extract, t.fit, t.evaluate, t.write, t.total
     );
+    if let Some(reason) = &r.metrics_reason {
+        let _ = writeln!(s, "no scores: {reason}");
+    }
     if let Some(m) = &r.metrics {
+        if let Some(src) = m.gt_source {
+            let _ = writeln!(s, "ground truth: {}", gt_source_name(src));
+        }
         if let Some(n) = &m.nef {
             let _ = writeln!(
                 s,
@@ -153,6 +173,18 @@ pub fn summary(r: &ReconstructReport) -> String {
         r.files.join(", ")
     );
     s
+}
+
+/// How a ground-truth source reads in a summary.
+pub fn gt_source_name(s: nef_eval::GtSource) -> &'static str {
+    match s {
+        nef_eval::GtSource::Mesh => "the ABC mesh and features file",
+        nef_eval::GtSource::YmlParametric => {
+            "the ABC features file alone (curves evaluated at their parameters)"
+        }
+        nef_eval::GtSource::Curves => "exact curves (curves.json)",
+        nef_eval::GtSource::SampledPoints => "a sampled point file (sampled_pts_*.ply)",
+    }
 }
 
 #[derive(Debug, Args)]

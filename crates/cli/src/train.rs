@@ -12,6 +12,9 @@ use nef_render::{
 
 use crate::common::{EdgesArg, RunArgs};
 
+/// The resumable training state, in the output folder while `nef train` runs.
+const STATE_FILE: &str = ".train-state";
+
 #[derive(Debug, Args)]
 pub struct TrainArgs {
     #[command(flatten)]
@@ -29,14 +32,21 @@ pub fn run(args: &TrainArgs, quiet: bool) -> Result<()> {
     let opts = LoadOptions {
         resolution: Some(args.run.scene.resolution),
         edges: args.run.scene.edges.maps(),
+        strict: args.run.scene.strict,
         ..LoadOptions::default()
     };
     let scene = load_scene(&args.run.scene.scene, &opts)
         .with_context(|| format!("loading the scene {}", args.run.scene.scene.display()))?;
+    scene.require_views(nef_data::MIN_VIEWS)?;
     std::fs::create_dir_all(&args.output)
         .with_context(|| format!("creating the output folder {}", args.output.display()))?;
-    let mut config = args.run.training.train_config();
+    // One run per output folder; the lock goes with the process, even when it is killed.
+    let _lock = nef_io::OutputLock::acquire(&args.output)?;
+    let mut config = args.run.train_config();
     config.checkpoint_path = Some(args.output.join("field.nef"));
+    let state_path = args.output.join(STATE_FILE);
+    config.state_path = Some(state_path.clone());
+    config.resume = args.run.resume;
     let mut field = field_for_scene(args.run.training.field, &scene, args.run.training.seed)?;
 
     let bar = if quiet {
@@ -64,6 +74,9 @@ pub fn run(args: &TrainArgs, quiet: bool) -> Result<()> {
     let report = &trained.report;
     let json_path = args.output.join("train.json");
     report.write_json(&json_path)?;
+    // Done: nothing is left to resume.
+    std::fs::remove_file(&state_path)
+        .with_context(|| format!("removing {}", state_path.display()))?;
     let sampler = render_sampler(&config.sampler, trained.occupancy.clone(), 256);
     render_validation(
         &scene,

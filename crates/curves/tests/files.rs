@@ -1,7 +1,7 @@
-//! File formats: our JSON and the original NEF record, plus the shipped
-//! reference files (skipped with a notice unless `NEF_DATA` is set).
+//! File formats: our JSON and the original NEF record (the shipped reference files are
+//! read by the workspace's end-to-end tests, `tests/tests/e2e/curves_real.rs`).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use nalgebra::Point3;
 use nef_cloud::Frame;
@@ -309,68 +309,4 @@ fn nef_record_round_trip_and_entry_errors() {
     );
     assert!(e.to_string().contains("nef-curves JSON"), "{e}");
     err_naming(CurveSet::from_nef_record_str("{", Frame::World, name), name);
-}
-
-fn reference_file(name: &str) -> Option<PathBuf> {
-    let Some(root) = std::env::var_os("NEF_DATA") else {
-        eprintln!("NEF_DATA not set; skipping the real-data test for {name}");
-        return None;
-    };
-    Some(
-        PathBuf::from(root)
-            .join("abc-nef/00000006/nef-reference")
-            .join(name),
-    )
-}
-
-fn assert_in_unit_cube_ish(set: &CurveSet) {
-    for c in &set.curves {
-        for q in c.control_points().iter() {
-            assert!(q.iter().all(|&v| (-0.1..=1.1).contains(&v)), "{q}");
-        }
-    }
-}
-
-#[test]
-fn nef_reference_stage2_cubics() {
-    let Some(path) = reference_file("curves_stage2_cubic.json") else {
-        return;
-    };
-    let set = CurveSet::read_nef_record(&path, Frame::NefVoxel256).unwrap();
-    let k = set.count_by_kind();
-    assert_eq!((k.lines, k.polylines), (0, 0));
-    assert_eq!(k.cubics, set.len());
-    assert_eq!(set.len(), 42);
-    assert_in_unit_cube_ish(&set);
-    // The first control point of the file, (y, x, z) voxels -> world.
-    let m = |v: f64| v / 256.0 * 2.4 - 1.2;
-    let first = set.curves[0].start();
-    assert_eq!(
-        first,
-        p(
-            m(204.91677856445312),
-            m(181.14430236816406),
-            m(196.75550842285156)
-        )
-    );
-    // Our JSON keeps them exactly.
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("stage2.json");
-    set.write_json(&out).unwrap();
-    assert_eq!(CurveSet::read_json(&out).unwrap(), set);
-    // NEF protocol sampling: 500 per curve.
-    assert_eq!(set.sample_uniform_t(500).len(), 42 * 500);
-}
-
-#[test]
-fn nef_reference_stage1_lines() {
-    let Some(path) = reference_file("curves_stage1_line.json") else {
-        return;
-    };
-    let set = CurveSet::read_nef_record(&path, Frame::NefVoxel256).unwrap();
-    let k = set.count_by_kind();
-    assert!(k.lines > 0);
-    assert_eq!((k.cubics, k.polylines), (0, 0));
-    assert_in_unit_cube_ish(&set);
-    assert!(set.total_length() > 1.0);
 }

@@ -146,6 +146,42 @@ pub enum DataError {
         /// The threshold that every pixel fell below.
         threshold: f32,
     },
+    /// Too few views are usable (the others were skipped).
+    #[error(
+        "{}: {usable} usable view(s), {needed} needed{}",
+        .path.display(),
+        if .skipped.is_empty() { String::new() } else { format!("; skipped: {}", .skipped) }
+    )]
+    TooFewViews {
+        /// The scene folder.
+        path: PathBuf,
+        /// Views that loaded.
+        usable: usize,
+        /// Views needed.
+        needed: usize,
+        /// The skipped views with their reasons.
+        skipped: String,
+    },
+    /// The scene would not fit in the memory this machine has available.
+    #[error(
+        "{}: loading {views} views of {width}x{height} needs about {needed_mib} MiB, but only \
+         {available_mib} MiB are available; lower --resolution or use fewer views",
+        .path.display()
+    )]
+    NotEnoughMemory {
+        /// The scene folder.
+        path: PathBuf,
+        /// Views to load.
+        views: usize,
+        /// Width of the images on disk.
+        width: u32,
+        /// Height of the images on disk.
+        height: u32,
+        /// Estimated peak, MiB.
+        needed_mib: u64,
+        /// Available memory, MiB.
+        available_mib: u64,
+    },
     /// `Split::Val` was asked of a layout that has none.
     #[error("{}: the EMAP layout has no validation split (all frames are training views)", .path.display())]
     NoValSplit {

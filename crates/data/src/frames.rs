@@ -6,14 +6,66 @@ use std::path::{Path, PathBuf};
 use nalgebra::{Matrix3, Matrix4};
 use nef_geometry::{Aabb, Pose};
 
+use serde::{Deserialize, Serialize};
+
 use crate::DataError;
 use crate::json::JsonMatrix;
+
+/// A view left out of a scene because one of its files or its camera is unusable.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SkippedView {
+    /// Index of the frame in the camera file (0-based).
+    pub frame: usize,
+    /// The frame's name (its image's file stem).
+    pub name: String,
+    /// Why it was skipped; names the file at fault.
+    pub reason: String,
+}
+
+impl SkippedView {
+    /// The skip of frame `frame` (`name`) because of `error`, with a warning.
+    pub(crate) fn new(frame: usize, name: impl Into<String>, error: &DataError) -> Self {
+        let v = Self {
+            frame,
+            name: name.into(),
+            reason: error.to_string(),
+        };
+        tracing::warn!("skipping view {} (frame {}): {}", v.name, v.frame, v.reason);
+        v
+    }
+}
+
+/// Sorts per-frame results: the frames, and the skips (an error with `strict`).
+pub(crate) fn split_frames(
+    results: Vec<(usize, String, Result<FrameSpec, DataError>)>,
+    strict: bool,
+) -> Result<(Vec<FrameSpec>, Vec<SkippedView>), DataError> {
+    let mut frames = Vec::with_capacity(results.len());
+    let mut skipped = Vec::new();
+    for (index, name, r) in results {
+        match r {
+            Ok(f) => frames.push(f),
+            Err(e) if strict => return Err(e),
+            Err(e) => skipped.push(SkippedView::new(index, name, &e)),
+        }
+    }
+    Ok((frames, skipped))
+}
+
+/// The file stem of a frame's image path, its name in messages and reports.
+pub(crate) fn frame_name(path: &Path) -> String {
+    path.file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default()
+}
 
 /// A layout's camera file, validated, before any image is read.
 #[derive(Debug)]
 pub(crate) struct Parsed {
     pub json_path: PathBuf,
     pub frames: Vec<FrameSpec>,
+    /// Frames whose camera is unusable (bad pose or intrinsics).
+    pub skipped: Vec<SkippedView>,
     pub bounds: Aabb,
     pub near: f64,
     pub far: f64,

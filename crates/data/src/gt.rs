@@ -11,7 +11,7 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Point3, Vector3};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use crate::DataError;
 
@@ -70,6 +70,8 @@ pub struct AbcGroundTruth {
     pub curves: Vec<GtCurve>,
     /// CAD-to-world map.
     pub normalization: Normalization,
+    /// The mesh, or the features file alone.
+    pub source: GtSource,
 }
 
 impl AbcGroundTruth {
@@ -95,10 +97,26 @@ impl AbcGroundTruth {
     }
 }
 
+/// Where a ground truth came from (`report.json` and `nef eval --json` say which).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GtSource {
+    /// The ABC mesh with the features file: the sharp curves' mesh vertices.
+    Mesh,
+    /// The features file alone: each sharp curve evaluated at its `vert_parameters`, which
+    /// gives the mesh's vertices (to the 6 decimals ABC's OBJ files print).
+    YmlParametric,
+    /// Exact curves in our curve JSON (synthetic scenes).
+    Curves,
+    /// A precomputed point sample (`sampled_pts_*.ply`, world frame), used as it is by both
+    /// protocols.
+    SampledPoints,
+}
+
 /// What a ground-truth folder holds.
 #[derive(Debug, Clone)]
 pub enum GroundTruthSource {
-    /// The ABC mesh, features and stats.
+    /// ABC sharp curves, from the mesh or from the features file alone.
     Abc(AbcGroundTruth),
     /// A precomputed world-frame point sample (`sampled_pts_0.005.ply`).
     Points(PathBuf),
@@ -106,7 +124,22 @@ pub enum GroundTruthSource {
     Curves(PathBuf),
 }
 
-/// Loads the ground truth found in `dir`: the ABC files when present, else the point file.
+impl GroundTruthSource {
+    /// Which kind of ground truth it is.
+    pub fn source(&self) -> GtSource {
+        match self {
+            GroundTruthSource::Abc(gt) => gt.source,
+            GroundTruthSource::Points(_) => GtSource::SampledPoints,
+            GroundTruthSource::Curves(_) => GtSource::Curves,
+        }
+    }
+}
+
+/// Loads the ground truth found in `dir`, from the first source that reads, in this order:
+/// the ABC mesh with the features file and `stats.json`; the features file and `stats.json`
+/// alone (curves evaluated at their `vert_parameters`); our `curves.json`;
+/// `sampled_pts_*.ply`. A source whose files are there but cannot be read is reported as a
+/// warning and the next is tried; the error lists every failure when none reads.
 ///
 /// `id` picks the object when the folder holds several; by default it is taken from the
 /// feature file's name (the part before the first `_`).
@@ -120,63 +153,180 @@ pub fn load_ground_truth(
             path: dir.to_path_buf(),
         });
     }
-    let has_features = find_by_pattern(dir, "_features_", "yml")?.is_some();
-    if has_features {
-        return load_abc_ground_truth(dir, id).map(GroundTruthSource::Abc);
+    let mut failures: Vec<DataError> = Vec::new();
+    let features = find_by_pattern(dir, "features", "yml")?;
+    if let Some(features) = &features {
+        match AbcBase::read(dir, features, id) {
+            Ok(base) => {
+                if let Some(mesh) = find_by_pattern(dir, "_trimesh_", "obj")? {
+                    match mesh_curves(features, &mesh, &base.sharp) {
+                        Ok(curves) => {
+                            return Ok(GroundTruthSource::Abc(
+                                base.into_gt(curves, GtSource::Mesh),
+                            ));
+                        }
+                        Err(e) => {
+                            tracing::warn!(
+                                "ground truth: the mesh is unusable ({e}); evaluating the features file instead"
+                            );
+                            failures.push(e);
+                        }
+                    }
+                }
+                match crate::features::evaluate_sharp_curves(features, &base.sharp) {
+                    Ok(curves) => {
+                        return Ok(GroundTruthSource::Abc(
+                            base.into_gt(curves, GtSource::YmlParametric),
+                        ));
+                    }
+                    Err(e) => failures.push(e),
+                }
+            }
+            Err(e) => failures.push(e),
+        }
     }
     let curves = dir.join(GT_CURVES_FILE);
     if curves.is_file() {
         return Ok(GroundTruthSource::Curves(curves));
     }
-    let pts = dir.join(GT_POINTS_FILE);
-    if pts.is_file() {
+    if let Some(pts) = sampled_points_file(dir)? {
         return Ok(GroundTruthSource::Points(pts));
+    }
+    if failures.len() == 1 {
+        return Err(failures.remove(0));
     }
     Err(DataError::MissingFile {
         path: dir.join("*_features_*.yml"),
-        detail: format!(
-            "no ground truth here: no ABC mesh/features/stats.json, no {GT_CURVES_FILE}, no {GT_POINTS_FILE}"
-        ),
+        detail: if failures.is_empty() {
+            format!(
+                "no ground truth here: no ABC features file with stats.json, no {GT_CURVES_FILE}, \
+                 no sampled_pts_*.ply"
+            )
+        } else {
+            let why: Vec<String> = failures.iter().map(ToString::to_string).collect();
+            format!("no ground truth could be read: {}", why.join("; "))
+        },
     })
 }
 
-/// Loads the ABC ground truth (mesh + features + stats) from `dir`.
+/// `sampled_pts_*.ply` in `dir`, preferring [`GT_POINTS_FILE`].
+fn sampled_points_file(dir: &Path) -> Result<Option<PathBuf>, DataError> {
+    let exact = dir.join(GT_POINTS_FILE);
+    if exact.is_file() {
+        return Ok(Some(exact));
+    }
+    find_by_pattern(dir, "sampled_pts", "ply")
+}
+
+/// Loads the ABC ground truth from `dir`: from the mesh when there is one (with the features
+/// file and `stats.json`), else from the features file alone.
 pub fn load_abc_ground_truth(
     dir: impl AsRef<Path>,
     id: Option<&str>,
 ) -> Result<AbcGroundTruth, DataError> {
     let dir = dir.as_ref();
     let features =
-        find_by_pattern(dir, "_features_", "yml")?.ok_or_else(|| DataError::MissingFile {
+        find_by_pattern(dir, "features", "yml")?.ok_or_else(|| DataError::MissingFile {
             path: dir.join("*_features_*.yml"),
             detail: "no ABC feature file in the ground-truth folder".into(),
         })?;
-    let mesh = find_by_pattern(dir, "_trimesh_", "obj")?.ok_or_else(|| DataError::MissingFile {
-        path: dir.join("*_trimesh_*.obj"),
-        detail: "no ABC mesh in the ground-truth folder".into(),
-    })?;
-    let stats = dir.join("stats.json");
-    let id = match id {
-        Some(id) => id.to_string(),
-        None => features
-            .file_name()
-            .and_then(|n| n.to_str())
-            .and_then(|n| n.split('_').next())
-            .unwrap_or_default()
-            .to_string(),
-    };
-    let normalization = read_stats(&stats, &id)?;
-    let vertices = read_obj_vertices(&mesh)?;
-    let feats = read_features(&features)?;
-    let mut curves = Vec::new();
-    for (ci, c) in feats.curves.into_iter().enumerate() {
-        if !c.sharp {
-            continue;
+    let mesh = find_by_pattern(dir, "_trimesh_", "obj")?;
+    load_abc(dir, &features, mesh.as_deref(), id)
+}
+
+/// What the mesh and the features-only paths share: the id, the normalisation and the
+/// sharp curves of the features file.
+struct AbcBase {
+    id: String,
+    normalization: Normalization,
+    sharp: Vec<(usize, FeatureCurve)>,
+}
+
+impl AbcBase {
+    fn read(dir: &Path, features: &Path, id: Option<&str>) -> Result<Self, DataError> {
+        let id = match id {
+            Some(id) => id.to_string(),
+            None => features
+                .file_name()
+                .and_then(|n| n.to_str())
+                .and_then(|n| n.split('_').next())
+                .unwrap_or_default()
+                .to_string(),
+        };
+        let normalization = read_stats(&stats_file(dir)?, &id)?;
+        let sharp: Vec<(usize, FeatureCurve)> = read_features(features)?
+            .curves
+            .into_iter()
+            .enumerate()
+            .filter(|(_, c)| c.sharp)
+            .collect();
+        if sharp.is_empty() {
+            return Err(DataError::Parse {
+                path: features.to_path_buf(),
+                line: None,
+                detail: "the feature file has no sharp curves".into(),
+            });
         }
+        Ok(Self {
+            id,
+            normalization,
+            sharp,
+        })
+    }
+
+    fn into_gt(self, curves: Vec<GtCurve>, source: GtSource) -> AbcGroundTruth {
+        AbcGroundTruth {
+            id: self.id,
+            curves,
+            normalization: self.normalization,
+            source,
+        }
+    }
+}
+
+/// The ABC ground truth from a features file, with the mesh's vertices or, without a mesh,
+/// the curves evaluated at their `vert_parameters`.
+fn load_abc(
+    dir: &Path,
+    features: &Path,
+    mesh: Option<&Path>,
+    id: Option<&str>,
+) -> Result<AbcGroundTruth, DataError> {
+    let base = AbcBase::read(dir, features, id)?;
+    Ok(match mesh {
+        Some(mesh) => {
+            let curves = mesh_curves(features, mesh, &base.sharp)?;
+            base.into_gt(curves, GtSource::Mesh)
+        }
+        None => {
+            let curves = crate::features::evaluate_sharp_curves(features, &base.sharp)?;
+            base.into_gt(curves, GtSource::YmlParametric)
+        }
+    })
+}
+
+/// `stats.json` in `dir`, else the first `*stats*.json` (ABC's `chunk_0000_stats.json`).
+fn stats_file(dir: &Path) -> Result<PathBuf, DataError> {
+    let exact = dir.join("stats.json");
+    if exact.is_file() {
+        return Ok(exact);
+    }
+    Ok(find_by_pattern(dir, "stats", "json")?.unwrap_or(exact))
+}
+
+/// The sharp curves' vertices, read from the mesh.
+fn mesh_curves(
+    features: &Path,
+    mesh: &Path,
+    sharp: &[(usize, FeatureCurve)],
+) -> Result<Vec<GtCurve>, DataError> {
+    let vertices = read_obj_vertices(mesh)?;
+    let mut curves = Vec::with_capacity(sharp.len());
+    for (ci, c) in sharp {
         let mut vertices_raw = Vec::with_capacity(c.vert_indices.len());
         for &vi in &c.vert_indices {
             let v = vertices.get(vi).ok_or_else(|| DataError::Parse {
-                path: features.clone(),
+                path: features.to_path_buf(),
                 line: None,
                 detail: format!(
                     "curve {ci} refers to vertex {vi}, but the mesh {} has {} vertices",
@@ -187,22 +337,11 @@ pub fn load_abc_ground_truth(
             vertices_raw.push(*v);
         }
         curves.push(GtCurve {
-            kind: c.kind,
+            kind: c.kind.clone(),
             vertices_raw,
         });
     }
-    if curves.is_empty() {
-        return Err(DataError::Parse {
-            path: features,
-            line: None,
-            detail: "the feature file has no sharp curves".into(),
-        });
-    }
-    Ok(AbcGroundTruth {
-        id,
-        curves,
-        normalization,
-    })
+    Ok(curves)
 }
 
 fn find_by_pattern(dir: &Path, infix: &str, ext: &str) -> Result<Option<PathBuf>, DataError> {
@@ -274,6 +413,11 @@ pub fn read_obj_vertices(path: impl AsRef<Path>) -> Result<Vec<Point3<f64>>, Dat
         path: path.to_path_buf(),
         source,
     })?;
+    parse_obj_vertices(&text, path)
+}
+
+/// The `v x y z` lines of OBJ text; `path` names it in errors.
+pub fn parse_obj_vertices(text: &str, path: &Path) -> Result<Vec<Point3<f64>>, DataError> {
     let mut out = Vec::new();
     for (ln, line) in text.lines().enumerate() {
         let mut it = line.split_ascii_whitespace();
@@ -315,14 +459,33 @@ struct FeatureFile {
     curves: Vec<FeatureCurve>,
 }
 
-#[derive(Deserialize)]
-struct FeatureCurve {
+/// One curve of an ABC features file: its type, whether it is sharp, its mesh vertices and
+/// their curve parameters, and the parameters of its type (each present for some types).
+#[derive(Debug, Clone, Default, Deserialize)]
+pub(crate) struct FeatureCurve {
     #[serde(rename = "type", default)]
-    kind: String,
+    pub kind: String,
     #[serde(default)]
-    sharp: bool,
+    pub sharp: bool,
     #[serde(default)]
-    vert_indices: Vec<usize>,
+    pub vert_indices: Vec<usize>,
+    #[serde(default)]
+    pub vert_parameters: Vec<f64>,
+    pub location: Option<[f64; 3]>,
+    pub direction: Option<[f64; 3]>,
+    pub radius: Option<f64>,
+    pub x_axis: Option<[f64; 3]>,
+    pub y_axis: Option<[f64; 3]>,
+    pub focus1: Option<[f64; 3]>,
+    pub focus2: Option<[f64; 3]>,
+    pub maj_radius: Option<f64>,
+    pub min_radius: Option<f64>,
+    pub degree: Option<usize>,
+    pub poles: Option<Vec<[f64; 3]>>,
+    pub knots: Option<Vec<f64>>,
+    pub weights: Option<Vec<f64>>,
+    #[serde(default)]
+    pub rational: bool,
 }
 
 fn read_features(path: &Path) -> Result<FeatureFile, DataError> {

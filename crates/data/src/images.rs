@@ -181,19 +181,43 @@ fn check_len(width: u32, height: u32, len: usize) -> Result<(), DataError> {
     Ok(())
 }
 
-/// Opens and decodes an image, with errors naming the file.
+/// Most pixels an image may have: its `f32` RGBA copy (16 bytes a pixel) stays under 1 GiB.
+pub const MAX_PIXELS: u64 = 1 << 26;
+/// Longest side an image may have.
+const MAX_SIDE: u32 = 1 << 15;
+/// Most bytes the decoder may allocate for one image.
+const MAX_DECODE_BYTES: u64 = 512 << 20;
+
+/// Opens and decodes an image, with errors naming the file. A header that claims more than
+/// [`MAX_PIXELS`] is refused before anything that size is allocated.
 fn decode(path: &Path) -> Result<DynamicImage, DataError> {
     crate::require_file(path)?;
-    let reader = ImageReader::open(path)
+    let mut reader = ImageReader::open(path)
         .and_then(ImageReader::with_guessed_format)
         .map_err(|source| DataError::Io {
             path: path.to_path_buf(),
             source,
         })?;
-    reader.decode().map_err(|source| DataError::Decode {
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(MAX_SIDE);
+    limits.max_image_height = Some(MAX_SIDE);
+    limits.max_alloc = Some(MAX_DECODE_BYTES);
+    reader.limits(limits);
+    let decode_err = |source| DataError::Decode {
         path: path.to_path_buf(),
         source,
-    })
+    };
+    let decoder = reader.into_decoder().map_err(decode_err)?;
+    let (w, h) = image::ImageDecoder::dimensions(&decoder);
+    if u64::from(w) * u64::from(h) > MAX_PIXELS
+        || image::ImageDecoder::total_bytes(&decoder) > MAX_DECODE_BYTES
+    {
+        return Err(DataError::Invalid {
+            path: path.to_path_buf(),
+            detail: format!("a {w}x{h} image is larger than {MAX_PIXELS} pixels"),
+        });
+    }
+    DynamicImage::from_decoder(decoder).map_err(decode_err)
 }
 
 /// Loads an edge map: 8- or 16-bit grey (alpha ignored), or RGB/RGBA converted to Rec. 709

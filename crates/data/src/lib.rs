@@ -3,6 +3,7 @@
 
 mod detect;
 mod error;
+mod features;
 mod frames;
 pub mod gt;
 mod images;
@@ -18,10 +19,13 @@ use std::path::Path;
 
 pub use detect::{EdgeDetector, StepMeasure, detect_edges, detect_edges_with_cue};
 pub use error::DataError;
+pub use frames::SkippedView;
 pub use images::{EdgeMap, RgbImage, alpha_of, load_alpha, load_edge_map, load_rgb};
 pub use layouts::Layout;
 pub use options::{EdgeMaps, EdgeOrigin, EdgeSource, LoadOptions, Split};
-pub use scene::{EMPTY_EDGE_THRESHOLD, Scene, View, load_scene};
+pub use scene::{
+    EMPTY_EDGE_THRESHOLD, FEW_VIEWS, MIN_VIEWS, Scene, View, available_memory, load_scene,
+};
 
 /// `Ok` when `path` is a file; otherwise [`DataError::MissingFolder`] naming its folder when
 /// that is missing too, else [`DataError::MissingFile`] naming the file.

@@ -77,4 +77,6 @@ pub struct LoadOptions {
     pub load_alpha: bool,
     /// Training or validation views.
     pub split: Split,
+    /// Refuse the scene when any view is unusable, instead of skipping that view.
+    pub strict: bool,
 }

@@ -8,7 +8,7 @@ use rayon::prelude::*;
 
 use crate::DataError;
 use crate::detect::{EdgeDetector, detect_edges};
-use crate::frames::{CENTRE_TOLERANCE_PX, CameraSpec, FrameSpec};
+use crate::frames::{CENTRE_TOLERANCE_PX, CameraSpec, FrameSpec, SkippedView, frame_name};
 use crate::images::{EdgeMap, RgbImage, alpha_of, load_alpha, load_edge_map, load_rgb};
 use crate::layouts::{self, Layout};
 use crate::options::{EdgeMaps, EdgeOrigin, LoadOptions};
@@ -56,6 +56,9 @@ pub struct Scene {
     /// World-to-ground-truth transform (EMAP's `worldtogt`); `None` when the world frame is
     /// the ground-truth frame's normalisation (NeRF layout).
     pub world_to_gt: Option<Matrix4<f64>>,
+    /// The frames left out because their camera or one of their images is unusable, in
+    /// frame order.
+    pub skipped: Vec<SkippedView>,
 }
 
 impl Scene {
@@ -68,7 +71,39 @@ impl Scene {
     pub fn cameras(&self) -> Vec<Camera> {
         self.views.iter().map(|v| v.camera).collect()
     }
+
+    /// Checks that at least `min` views are usable ([`DataError::TooFewViews`] otherwise,
+    /// listing the skipped ones); warns when there are fewer than [`FEW_VIEWS`].
+    pub fn require_views(&self, min: usize) -> Result<(), DataError> {
+        let n = self.views.len();
+        if n < min {
+            return Err(DataError::TooFewViews {
+                path: self.root.clone(),
+                usable: n,
+                needed: min,
+                skipped: self
+                    .skipped
+                    .iter()
+                    .map(|s| format!("{} ({})", s.name, s.reason))
+                    .collect::<Vec<_>>()
+                    .join("; "),
+            });
+        }
+        if n < FEW_VIEWS {
+            tracing::warn!(
+                "{}: only {n} usable views ({} skipped); results need about {FEW_VIEWS} or more",
+                self.root.display(),
+                self.skipped.len()
+            );
+        }
+        Ok(())
+    }
 }
+
+/// Fewest usable views a reconstruction runs with.
+pub const MIN_VIEWS: usize = 2;
+/// Below this many usable views a reconstruction warns.
+pub const FEW_VIEWS: usize = 10;
 
 /// Loads a scene folder, detecting its layout: `transforms_train.json` means
 /// [`Layout::NerfBlender`], otherwise `meta_data.json` means [`Layout::Emap`].
@@ -88,17 +123,40 @@ pub fn load_scene(dir: impl AsRef<Path>, opts: &LoadOptions) -> Result<Scene, Da
     }
     let layout = layouts::detect(dir)?;
     let parsed = layouts::parse(layout, dir, opts)?;
-    if parsed.frames.is_empty() {
+    if parsed.frames.is_empty() && parsed.skipped.is_empty() {
         return Err(DataError::NoFrames {
             path: parsed.json_path,
         });
     }
+    check_memory(&parsed.frames, opts)?;
     let detector = edge_detector(&parsed.frames, opts)?;
-    let loaded: Vec<(View, bool)> = parsed
+    let results: Vec<Result<(View, bool), DataError>> = parsed
         .frames
         .par_iter()
         .map(|f| load_view(f, &parsed.json_path, opts, detector.as_ref()))
-        .collect::<Result<_, _>>()?;
+        .collect();
+    let mut skipped = parsed.skipped;
+    let mut loaded = Vec::with_capacity(results.len());
+    for (f, r) in parsed.frames.iter().zip(results) {
+        match r {
+            Ok(v) => loaded.push(v),
+            Err(e) if opts.strict => return Err(e),
+            Err(e) => skipped.push(SkippedView::new(f.index, frame_name(&f.edge_path), &e)),
+        }
+    }
+    skipped.sort_by_key(|s| s.frame);
+    if loaded.is_empty() {
+        return Err(DataError::TooFewViews {
+            path: dir.to_path_buf(),
+            usable: 0,
+            needed: 1,
+            skipped: skipped
+                .iter()
+                .map(|s| format!("{} ({})", s.name, s.reason))
+                .collect::<Vec<_>>()
+                .join("; "),
+        });
+    }
     let count = loaded.len();
     if loaded.iter().all(|(_, empty)| *empty) {
         let dir = loaded
@@ -138,7 +196,91 @@ pub fn load_scene(dir: impl AsRef<Path>, opts: &LoadOptions) -> Result<Scene, Da
         near: parsed.near,
         far: parsed.far,
         world_to_gt: parsed.world_to_gt,
+        skipped,
     })
+}
+
+/// Refuses, before anything is decoded, a scene whose images would not fit in the memory
+/// available (see [`memory_needed`]); without a way to read the available memory, or when
+/// the first image's header cannot be read (its view is skipped later), it lets the load
+/// go on.
+fn check_memory(frames: &[FrameSpec], opts: &LoadOptions) -> Result<(), DataError> {
+    let Some(available) = available_memory() else {
+        return Ok(());
+    };
+    let Some(first) = frames.first() else {
+        return Ok(());
+    };
+    let probe = if opts.edges == EdgeMaps::Files && first.edge_path.is_file() {
+        &first.edge_path
+    } else {
+        &first.rgb_path
+    };
+    let Ok((w, h)) = image::image_dimensions(probe) else {
+        return Ok(());
+    };
+    let needed = memory_needed(frames.len(), w, h, opts, rayon::current_num_threads());
+    if needed > available {
+        return Err(DataError::NotEnoughMemory {
+            path: probe.parent().unwrap_or(probe).to_path_buf(),
+            views: frames.len(),
+            width: w,
+            height: h,
+            needed_mib: needed >> 20,
+            available_mib: available >> 20,
+        });
+    }
+    Ok(())
+}
+
+/// Estimated peak bytes of loading `views` images of `w x h`: every view's stored maps at
+/// the loaded resolution (edge map, and colour and mask when asked for), plus, per decoding
+/// thread, one image at full size (8-bit RGBA, then as f32 RGBA and edge map).
+pub(crate) fn memory_needed(
+    views: usize,
+    w: u32,
+    h: u32,
+    opts: &LoadOptions,
+    threads: usize,
+) -> u64 {
+    let (w, h) = (u64::from(w), u64::from(h));
+    let (tw, th) = match opts.resolution {
+        Some(r) if u64::from(r) < w => (u64::from(r), (h * u64::from(r)).div_ceil(w.max(1))),
+        _ => (w, h),
+    };
+    let mut per_view = 4; // edge map, f32
+    if opts.load_rgb {
+        per_view += 16;
+    }
+    if opts.load_alpha {
+        per_view += 4;
+    }
+    let stored = views as u64 * tw * th * per_view;
+    let transient = threads.max(1) as u64 * w * h * (4 + 16 + 4);
+    stored + transient
+}
+
+/// Bytes of memory available to this process: the kernel's `MemAvailable`, capped by the
+/// cgroup's limit less its use where there is one (Linux); `None` elsewhere.
+pub fn available_memory() -> Option<u64> {
+    let meminfo = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let kib: u64 = meminfo
+        .lines()
+        .find_map(|l| l.strip_prefix("MemAvailable:"))?
+        .trim()
+        .trim_end_matches("kB")
+        .trim()
+        .parse()
+        .ok()?;
+    let mut avail = kib * 1024;
+    let read = |p: &str| -> Option<u64> { std::fs::read_to_string(p).ok()?.trim().parse().ok() };
+    if let (Some(max), Some(cur)) = (
+        read("/sys/fs/cgroup/memory.max"),
+        read("/sys/fs/cgroup/memory.current"),
+    ) {
+        avail = avail.min(max.saturating_sub(cur));
+    }
+    Some(avail)
 }
 
 /// The detector to run on every view's colour image, or `None` to read the edge-map files.
@@ -153,10 +295,12 @@ fn edge_detector(
             if !frames.iter().all(|f| f.rgb_path.is_file()) {
                 return Ok(None);
             }
-            let masked = match frames.first() {
-                Some(first) => load_alpha(&first.rgb_path)?.is_some(),
-                None => false,
-            };
+            // The first render that decodes decides; an unreadable one is that view's
+            // problem (it is skipped when its turn comes).
+            let masked = frames
+                .iter()
+                .find_map(|f| load_alpha(&f.rgb_path).ok())
+                .is_some_and(|a| a.is_some());
             Ok(masked.then_some(d))
         }
     }
@@ -170,6 +314,17 @@ fn load_view(
 ) -> Result<(View, bool), DataError> {
     let (edge, colour, edge_path) = match detector {
         Some(det) => {
+            // The view's edge-map file is not used, but one that is there and unreadable
+            // says the view's files are damaged: such a view is left out too.
+            if f.edge_path != f.rgb_path
+                && f.edge_path.is_file()
+                && let Err(source) = image::image_dimensions(&f.edge_path)
+            {
+                return Err(DataError::Decode {
+                    path: f.edge_path.clone(),
+                    source,
+                });
+            }
             let c = load_rgb(&f.rgb_path)?;
             (detect_edges(&c, det), Some(c), f.rgb_path.clone())
         }

@@ -164,8 +164,16 @@ fn read_value(p: &Path) -> Value {
     serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
 }
 
+/// Every view must load: the per-view errors below are what a skipped view's reason says.
+fn strict_opts() -> LoadOptions {
+    LoadOptions {
+        strict: true,
+        ..LoadOptions::default()
+    }
+}
+
 fn load(dir: &Path) -> Result<crate::Scene, DataError> {
-    load_scene(dir, &LoadOptions::default())
+    load_scene(dir, &strict_opts())
 }
 
 fn assert_names(e: &DataError, what: &str) {
@@ -233,7 +241,7 @@ fn resizing_halves_intrinsics_and_images() {
     let opts = LoadOptions {
         resolution: Some(8),
         load_rgb: true,
-        ..LoadOptions::default()
+        ..strict_opts()
     };
     for dir in [nerf_scene(true), emap_scene()] {
         let s = load_scene(dir.path(), &opts).unwrap();
@@ -263,7 +271,7 @@ fn resizing_halves_intrinsics_and_images() {
         dir.path(),
         &LoadOptions {
             resolution: Some(8),
-            ..LoadOptions::default()
+            ..strict_opts()
         },
     )
     .unwrap();
@@ -277,7 +285,7 @@ fn resizing_halves_intrinsics_and_images() {
         dir.path(),
         &LoadOptions {
             resolution: Some(0),
-            ..LoadOptions::default()
+            ..strict_opts()
         },
     )
     .unwrap_err();
@@ -288,7 +296,7 @@ fn resizing_halves_intrinsics_and_images() {
 fn rgb_images_and_edge_sources() {
     let opts = LoadOptions {
         load_rgb: true,
-        ..LoadOptions::default()
+        ..strict_opts()
     };
     let d = nerf_scene(true);
     let s = load_scene(d.path(), &opts).unwrap();
@@ -304,7 +312,7 @@ fn rgb_images_and_edge_sources() {
         d.path(),
         &LoadOptions {
             edge_source: EdgeSource::DexiNed,
-            ..LoadOptions::default()
+            ..strict_opts()
         },
     )
     .unwrap();
@@ -322,7 +330,7 @@ fn val_split() {
     let d = nerf_scene(true);
     let val = LoadOptions {
         split: Split::Val,
-        ..LoadOptions::default()
+        ..strict_opts()
     };
     let s = load_scene(d.path(), &val).unwrap();
     assert_eq!(s.views.len(), 1);
@@ -385,7 +393,7 @@ fn missing_image_file() {
     std::fs::remove_file(d.path().join("color/000002.png")).unwrap();
     let opts = LoadOptions {
         load_rgb: true,
-        ..LoadOptions::default()
+        ..strict_opts()
     };
     let e = load_scene(d.path(), &opts).unwrap_err();
     assert!(matches!(e, DataError::MissingFile { .. }), "{e:?}");
@@ -398,7 +406,7 @@ fn missing_image_folder() {
     std::fs::remove_dir_all(d.path().join("train_img")).unwrap();
     let opts = LoadOptions {
         load_rgb: true,
-        ..LoadOptions::default()
+        ..strict_opts()
     };
     let e = load_scene(d.path(), &opts).unwrap_err();
     assert!(matches!(e, DataError::MissingFolder { .. }), "{e:?}");
@@ -407,7 +415,7 @@ fn missing_image_folder() {
     std::fs::remove_dir_all(d.path().join("edge_DexiNed")).unwrap();
     let opts = LoadOptions {
         edge_source: EdgeSource::DexiNed,
-        ..LoadOptions::default()
+        ..strict_opts()
     };
     let e = load_scene(d.path(), &opts).unwrap_err();
     assert!(matches!(e, DataError::MissingFolder { .. }), "{e:?}");
@@ -572,7 +580,7 @@ fn size_mismatch() {
         .unwrap();
     let opts = LoadOptions {
         load_rgb: true,
-        ..LoadOptions::default()
+        ..strict_opts()
     };
     let e = load_scene(d.path(), &opts).unwrap_err();
     assert!(matches!(e, DataError::SizeMismatch { .. }), "{e:?}");
@@ -650,7 +658,7 @@ fn zero_frames_and_unsupported_model() {
 fn object_masks_from_alpha() {
     let opts = LoadOptions {
         load_alpha: true,
-        ..LoadOptions::default()
+        ..strict_opts()
     };
     // Opaque renders give no mask (nothing to learn the outline from).
     let d = nerf_scene(true);
@@ -706,7 +714,7 @@ fn object_masks_from_alpha() {
 fn edge_maps_detected_on_renders() {
     let auto = LoadOptions {
         edges: EdgeMaps::Auto(EdgeDetector::default()),
-        ..LoadOptions::default()
+        ..strict_opts()
     };
     // Opaque renders (photographs): Auto reads the shipped maps.
     let d = nerf_scene(true);
@@ -751,7 +759,7 @@ fn edge_maps_detected_on_renders() {
     // Detect insists on every render; a missing or corrupt one is an error naming it.
     let detect = LoadOptions {
         edges: EdgeMaps::Detect(EdgeDetector::default()),
-        ..LoadOptions::default()
+        ..strict_opts()
     };
     std::fs::remove_file(d.path().join("train_img/2_colors.png")).unwrap();
     // Auto falls back to the shipped maps, which are gone here.
@@ -764,4 +772,123 @@ fn edge_maps_detected_on_renders() {
     let e = load_scene(d.path(), &detect).unwrap_err();
     assert!(matches!(e, DataError::Decode { .. }), "{e:?}");
     assert_names(&e, "2_colors.png");
+}
+
+#[test]
+fn unusable_views_are_skipped_and_listed() {
+    // 6 views: a truncated colour image, random bytes for an edge map, a NaN pose.
+    let cams = {
+        let k = Intrinsics::new(20.0, 20.0, 8.0, 8.0, SIZE, SIZE).unwrap();
+        fibonacci_cameras(6, 4.0, target(), k).unwrap()
+    };
+    let d = tempfile::tempdir().unwrap();
+    write_nerf_images(d.path(), "train", 6);
+    let p = d.path().join("transforms_train.json");
+    write_with_nan(&p, nerf_json(&cams, "train", true), 4, "transform_matrix");
+    let png = std::fs::read(d.path().join("train_img/1_colors.png")).unwrap();
+    std::fs::write(
+        d.path().join("train_img/1_colors.png"),
+        &png[..png.len() / 2],
+    )
+    .unwrap();
+    let noise: Vec<u8> = (0..900u32)
+        .map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8)
+        .collect();
+    std::fs::write(d.path().join("train/3_colors.png"), noise).unwrap();
+    let opts = LoadOptions {
+        load_rgb: true,
+        ..LoadOptions::default()
+    };
+    let s = load_scene(d.path(), &opts).unwrap();
+    let names: Vec<&str> = s.views.iter().map(|v| v.name.as_str()).collect();
+    assert_eq!(names, ["0_colors", "2_colors", "5_colors"]);
+    let skipped: Vec<(usize, &str)> = s
+        .skipped
+        .iter()
+        .map(|v| (v.frame, v.name.as_str()))
+        .collect();
+    assert_eq!(skipped, [(1, "1_colors"), (3, "3_colors"), (4, "4_colors")]);
+    assert!(
+        s.skipped[0].reason.contains("train_img/1_colors.png"),
+        "{:?}",
+        s.skipped[0]
+    );
+    assert!(
+        s.skipped[1].reason.contains("train/3_colors.png"),
+        "{:?}",
+        s.skipped[1]
+    );
+    assert!(
+        s.skipped[2].reason.contains("frame 4"),
+        "{:?}",
+        s.skipped[2]
+    );
+    s.require_views(crate::MIN_VIEWS).unwrap();
+    let e = s.require_views(4).unwrap_err();
+    assert!(matches!(e, DataError::TooFewViews { usable: 3, .. }), "{e}");
+    assert!(e.to_string().contains("3_colors"), "{e}");
+    // --strict: the first unusable view is the error.
+    let e = load_scene(
+        d.path(),
+        &LoadOptions {
+            strict: true,
+            ..opts.clone()
+        },
+    )
+    .unwrap_err();
+    assert!(
+        e.to_string().contains("frame 4") || e.to_string().contains("colors.png"),
+        "{e}"
+    );
+    // Renders of an object on a transparent background: `auto` detects on them, and a
+    // truncated first render is that view's problem only.
+    for n in [2, 3, 5] {
+        RgbaImage::from_fn(SIZE, SIZE, |i, _| {
+            Rgba([200, 200, 200, if i < 8 { 0 } else { 255 }])
+        })
+        .save(d.path().join(format!("train_img/{n}_colors.png")))
+        .unwrap();
+    }
+    std::fs::write(d.path().join("train_img/0_colors.png"), &png[..100]).unwrap();
+    let det = LoadOptions {
+        edges: EdgeMaps::Auto(EdgeDetector::default()),
+        ..LoadOptions::default()
+    };
+    let s = load_scene(d.path(), &det).unwrap();
+    assert_eq!(s.edge_origin, EdgeOrigin::Detected);
+    // View 3's edge-map file is damaged: detected or not, its files are suspect.
+    let names: Vec<&str> = s.views.iter().map(|v| v.name.as_str()).collect();
+    assert_eq!(names, ["2_colors", "5_colors"]);
+    // Nothing usable at all is an error that lists why.
+    for n in [0, 2, 3, 5] {
+        std::fs::write(d.path().join(format!("train_img/{n}_colors.png")), b"x").unwrap();
+    }
+    let e = load_scene(
+        d.path(),
+        &LoadOptions {
+            edges: EdgeMaps::Detect(EdgeDetector::default()),
+            ..LoadOptions::default()
+        },
+    )
+    .unwrap_err();
+    assert!(matches!(e, DataError::TooFewViews { usable: 0, .. }), "{e}");
+}
+
+#[test]
+fn memory_estimate_counts_stored_maps_and_decoding() {
+    let opts = LoadOptions {
+        resolution: Some(400),
+        load_alpha: true,
+        ..LoadOptions::default()
+    };
+    // 100 views of 800x800 loaded at 400: 100 * 400^2 * 8 bytes stored, 2 decoders.
+    let n = crate::scene::memory_needed(100, 800, 800, &opts, 2);
+    assert_eq!(n, 100 * 400 * 400 * 8 + 2 * 800 * 800 * 24);
+    assert!(n < 200 << 20);
+    // 10,000 full-size colour views would not fit in 24 GiB.
+    let big = LoadOptions {
+        load_rgb: true,
+        ..LoadOptions::default()
+    };
+    assert!(crate::scene::memory_needed(10_000, 4000, 3000, &big, 2) > 24 << 30);
 }

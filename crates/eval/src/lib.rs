@@ -9,6 +9,7 @@ use kiddo::immutable::float::kdtree::ImmutableKdTree;
 use nalgebra::Point3;
 use nef_cloud::Frame;
 use nef_curves::CurveSet;
+pub use nef_data::gt::GtSource;
 use nef_data::gt::{AbcGroundTruth, GroundTruthSource};
 use rayon::prelude::*;
 use serde::ser::SerializeMap;
@@ -48,6 +49,7 @@ pub fn load_ground_truth(
             GroundTruth::from_points(nef_cloud::read_ply(&path, Frame::World)?.points)
         }
     };
+
     if gt.nef.is_empty() || gt.strict.is_empty() {
         return Err(EvalError::EmptyGroundTruth {
             path: gt_dir.to_path_buf(),
@@ -97,6 +99,8 @@ pub struct GroundTruth {
     pub nef: Vec<Point3<f64>>,
     /// Strict protocol GT: the densely resampled curves.
     pub strict: Vec<Point3<f64>>,
+    /// Where it came from.
+    pub source: GtSource,
 }
 
 impl GroundTruth {
@@ -115,7 +119,11 @@ impl GroundTruth {
                 }
             }
         }
-        Self { nef, strict }
+        Self {
+            nef,
+            strict,
+            source: gt.source,
+        }
     }
 
     /// From exact curves in the world frame (synthetic scenes): both protocols use samples
@@ -129,6 +137,7 @@ impl GroundTruth {
         Self {
             nef: pts.clone(),
             strict: pts,
+            source: GtSource::Curves,
         }
     }
 
@@ -137,6 +146,7 @@ impl GroundTruth {
         Self {
             nef: points.clone(),
             strict: points,
+            source: GtSource::SampledPoints,
         }
     }
 }
@@ -428,6 +438,9 @@ pub struct Evaluation {
     /// NEF protocol scores, when run.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub nef: Option<NefMetrics>,
+    /// Which ground truth was scored against.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gt_source: Option<GtSource>,
     /// Strict protocol scores, when run.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub strict: Option<StrictMetrics>,
@@ -542,7 +555,11 @@ pub fn evaluate_curves(set: &CurveSet, gt: &GroundTruth, protocols: Protocols) -
                 .then(|| strict_metrics(&strict_downsample(&sample_curves_strict(set)), &gt.strict))
         },
     );
-    Evaluation { nef, strict }
+    Evaluation {
+        nef,
+        gt_source: Some(gt.source),
+        strict,
+    }
 }
 
 /// Evaluates a raw point cloud (world frame) with the chosen protocols; each protocol
@@ -564,7 +581,11 @@ pub fn evaluate_points(
                 .then(|| strict_metrics(&strict_downsample(points), &gt.strict))
         },
     );
-    Evaluation { nef, strict }
+    Evaluation {
+        nef,
+        gt_source: Some(gt.source),
+        strict,
+    }
 }
 
 /// Where a prediction fails the NEF protocol: its (averaged) points farther than
@@ -756,8 +777,14 @@ mod tests {
         assert_eq!(back, m);
         let e = Evaluation {
             nef: Some(nef_metrics(&[p(0.0, 0.0, 0.0)], &[p(0.1, 0.0, 0.0)])),
+            gt_source: Some(GtSource::YmlParametric),
             strict: Some(m),
         };
+        assert!(
+            serde_json::to_string(&e)
+                .unwrap()
+                .contains("\"gt_source\":\"yml_parametric\"")
+        );
         let text = serde_json::to_string(&e).unwrap();
         assert_eq!(serde_json::from_str::<Evaluation>(&text).unwrap(), e);
         assert!(serde_json::from_str::<StrictMetrics>(r#"{"accuracy": 1}"#).is_err());

@@ -52,6 +52,17 @@ impl Adam {
         self.t
     }
 
+    /// The first and second moments, for saving the optimiser's state.
+    pub fn moments(&self) -> (&[f32], &[f32]) {
+        (&self.m, &self.v)
+    }
+
+    /// The state [`Adam::moments`] and [`Adam::steps`] saved; `None` when the moments'
+    /// lengths differ.
+    pub fn from_moments(config: AdamConfig, m: Vec<f32>, v: Vec<f32>, t: u32) -> Option<Self> {
+        (m.len() == v.len()).then_some(Self { config, m, v, t })
+    }
+
     /// Counts a step and returns its bias-corrected step size.
     fn next_step(&mut self) -> f32 {
         self.t += 1;

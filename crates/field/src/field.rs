@@ -169,8 +169,11 @@ impl FieldCheckpoint {
         f.read_exact(&mut len)
             .map_err(|_| bad("truncated header length".into()))?;
         let len = u64::from_le_bytes(len);
-        if len > 1 << 26 {
-            return Err(bad(format!("header length {len} is implausible")));
+        let size = f.metadata().map_err(io)?.len();
+        if len > 1 << 26 || len > size.saturating_sub(16) {
+            return Err(bad(format!(
+                "header length {len} is implausible for a file of {size} bytes"
+            )));
         }
         let mut header = vec![0u8; len as usize];
         f.read_exact(&mut header)
@@ -187,7 +190,6 @@ impl FieldCheckpoint {
             .num_params
             .checked_mul(4)
             .ok_or_else(|| bad(format!("{} parameters is implausible", header.num_params)))?;
-        let size = f.metadata().map_err(io)?.len();
         let body_len = size.saturating_sub(16 + len);
         if body_len != want as u64 {
             return Err(bad(format!(

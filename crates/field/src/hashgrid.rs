@@ -180,7 +180,8 @@ fn sized(v: &mut Vec<f32>, len: usize) -> &mut [f32] {
 impl HashGridField {
     /// A freshly initialised field (seeded).
     pub fn new(config: HashGridConfig, seed: u64) -> Result<Self, FieldError> {
-        let mut f = Self::layout(config)?;
+        let (mut f, n) = Self::layout(config)?;
+        f.params = vec![0.0; n];
         let mut rng = Pcg64Mcg::seed_from_u64(seed);
         let s = f.config.init_scale;
         for p in &mut f.params[..f.table_len] {
@@ -196,7 +197,13 @@ impl HashGridField {
         Ok(f)
     }
 
-    fn layout(config: HashGridConfig) -> Result<Self, FieldError> {
+    /// The number of parameters of a field with `config`, without allocating them.
+    pub fn param_count(config: &HashGridConfig) -> Result<usize, FieldError> {
+        Self::layout(config.clone()).map(|(_, n)| n)
+    }
+
+    /// The field's layout for `config` (no parameters yet) and its parameter count.
+    fn layout(config: HashGridConfig) -> Result<(Self, usize), FieldError> {
         config.validate()?;
         let table_max = 1usize << config.log2_table;
         let growth = if config.levels > 1 {
@@ -236,17 +243,20 @@ impl HashGridField {
         let edge_head = next(config.hidden, 1);
         let gray_hidden = next(config.hidden + dir_enc.dim(), config.gray_hidden);
         let gray_head = next(config.gray_hidden, 1);
-        Ok(Self {
-            config,
-            levels,
-            table_len,
-            dir_enc,
-            hidden,
-            edge_head,
-            gray_hidden,
-            gray_head,
-            params: vec![0.0; off],
-        })
+        Ok((
+            Self {
+                config,
+                levels,
+                table_len,
+                dir_enc,
+                hidden,
+                edge_head,
+                gray_hidden,
+                gray_head,
+                params: Vec::new(),
+            },
+            off,
+        ))
     }
 
     fn mlp_layers(&self) -> Vec<Linear> {

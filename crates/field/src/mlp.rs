@@ -117,7 +117,8 @@ fn sized(v: &mut Vec<f32>, len: usize) -> &mut [f32] {
 impl NefMlp {
     /// A freshly initialised network (PyTorch's default `Linear` init, seeded).
     pub fn new(config: NefMlpConfig, seed: u64) -> Result<Self, FieldError> {
-        let mut f = Self::layout(config)?;
+        let (mut f, n) = Self::layout(config)?;
+        f.params = vec![0.0; n];
         let mut rng = Pcg64Mcg::seed_from_u64(seed);
         for l in f.layers() {
             l.init(&mut f.params, &mut rng);
@@ -134,7 +135,13 @@ impl NefMlp {
         }
     }
 
-    fn layout(config: NefMlpConfig) -> Result<Self, FieldError> {
+    /// The number of parameters of a field with `config`, without allocating them.
+    pub fn param_count(config: &NefMlpConfig) -> Result<usize, FieldError> {
+        Self::layout(config.clone()).map(|(_, n)| n)
+    }
+
+    /// The field's layout for `config` (no parameters yet) and its parameter count.
+    fn layout(config: NefMlpConfig) -> Result<(Self, usize), FieldError> {
         config.validate()?;
         let pos_enc = FrequencyEncoding::new(config.pos_freqs);
         let dir_enc = FrequencyEncoding::new(config.dir_freqs);
@@ -161,17 +168,20 @@ impl NefMlp {
         let feat: Vec<Linear> = (0..config.feature_depth).map(|_| next(w, w)).collect();
         let color = next(w + dir_enc.dim(), config.color_width);
         let gray_head = next(config.color_width, 1);
-        Ok(Self {
-            config,
-            pos_enc,
-            dir_enc,
-            trunk,
-            edge_head,
-            feat,
-            color,
-            gray_head,
-            params: vec![0.0; off],
-        })
+        Ok((
+            Self {
+                config,
+                pos_enc,
+                dir_enc,
+                trunk,
+                edge_head,
+                feat,
+                color,
+                gray_head,
+                params: Vec::new(),
+            },
+            off,
+        ))
     }
 
     fn layers(&self) -> Vec<Linear> {

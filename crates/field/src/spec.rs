@@ -116,6 +116,18 @@ impl FieldSpec {
         }
     }
 
+    /// The number of parameters a field of this spec has (without allocating them).
+    pub fn num_params(&self) -> Result<usize, FieldError> {
+        match self {
+            FieldSpec::Voxel(c) => {
+                c.validate()?;
+                Ok(2 * c.resolution.pow(3))
+            }
+            FieldSpec::Hashgrid(c) => HashGridField::param_count(c),
+            FieldSpec::Mlp(c) => NefMlp::param_count(c),
+        }
+    }
+
     /// A fresh field; `seed` draws the initial weights of the fields that have random ones.
     pub fn build(&self, seed: u64) -> Result<AnyField, FieldError> {
         Ok(match self {
@@ -169,20 +181,20 @@ impl AnyField {
             path: path.to_path_buf(),
             detail: e.to_string(),
         };
-        let mut field = ckpt.spec.build(0).map_err(bad)?;
-        let params = field.params_mut();
-        if params.len() != ckpt.params.len() {
+        // The count first: a small file must not make us build a huge field.
+        let n = ckpt.spec.num_params().map_err(bad)?;
+        if n != ckpt.params.len() {
             return Err(FieldError::BadCheckpoint {
                 path: path.to_path_buf(),
                 detail: format!(
-                    "a {} field with this config has {} parameters, the checkpoint holds {}",
+                    "a {} field with this config has {n} parameters, the checkpoint holds {}",
                     ckpt.spec.kind(),
-                    params.len(),
                     ckpt.params.len()
                 ),
             });
         }
-        params.copy_from_slice(&ckpt.params);
+        let mut field = ckpt.spec.build(0).map_err(bad)?;
+        field.params_mut().copy_from_slice(&ckpt.params);
         Ok(field)
     }
 

@@ -39,7 +39,7 @@ impl Default for VoxelConfig {
 }
 
 impl VoxelConfig {
-    fn validate(&self) -> Result<(), FieldError> {
+    pub(crate) fn validate(&self) -> Result<(), FieldError> {
         let bad = |detail: String| Err(FieldError::InvalidConfig { detail });
         if self.resolution < 2 || self.resolution > 1024 {
             return bad(format!(

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use nef_curves::{CurveFitter, CurveSet, FitConfig, FitProgress, NefFitter};
-use nef_data::{EdgeDetector, EdgeMaps, EdgeOrigin, LoadOptions, Scene};
+use nef_data::{EdgeDetector, EdgeMaps, EdgeOrigin, LoadOptions, Scene, SkippedView};
 use nef_eval::{Evaluation, Protocols};
 use nef_field::{AnyField, FieldKind};
 use nef_io::StagedDir;
@@ -63,11 +63,21 @@ pub enum PipelineError {
     },
 }
 
-/// Minimum number of training views.
-pub const MIN_VIEWS: usize = 2;
+pub use nef_data::{FEW_VIEWS, MIN_VIEWS};
 
 /// The version of [`ReconstructReport`]'s layout (`report.json`'s `version`).
-pub const REPORT_VERSION: u32 = 2;
+pub const REPORT_VERSION: u32 = 3;
+
+/// The hidden file in the staging folder that holds the resumable training state.
+const STATE_FILE: &str = ".train-state";
+
+/// Whether `name` is a file `reconstruct` writes (so an older run's copy is not kept).
+fn is_output_name(name: &str) -> bool {
+    matches!(
+        name,
+        "curves.json" | "curves.obj" | "points.ply" | "field.nef" | "train.json" | "report.json"
+    ) || (name.starts_with("preview_") && name.ends_with(".png"))
+}
 
 /// Settings of a reconstruction. `Default` is the best setting we know. It is written into
 /// `report.json` as it was used.
@@ -98,6 +108,11 @@ pub struct ReconstructConfig {
     pub preview_size: u32,
     /// Also write the trained field (`field.nef`) into the output folder.
     pub keep_field: bool,
+    /// Refuse the scene when any view is unusable, instead of skipping that view.
+    pub strict: bool,
+    /// Continue a killed run into the same output folder from its last saved training
+    /// state (a fresh run when there is none).
+    pub resume: bool,
 }
 
 impl Default for ReconstructConfig {
@@ -115,6 +130,8 @@ impl Default for ReconstructConfig {
             previews: 3,
             preview_size: 800,
             keep_field: false,
+            strict: false,
+            resume: false,
         }
     }
 }
@@ -214,6 +231,10 @@ pub struct ReconstructReport {
     pub settings: ReconstructConfig,
     /// Whether the edge maps were the scene's files or detected on its renders.
     pub edge_maps: EdgeOrigin,
+    /// The views left out, each with the reason (a file that cannot be read, a bad pose).
+    pub skipped_views: Vec<SkippedView>,
+    /// Whether training continued a killed run's saved state.
+    pub resumed: bool,
     /// Time per stage.
     pub seconds: StageSeconds,
     /// Output counts.
@@ -224,6 +245,8 @@ pub struct ReconstructReport {
     pub extraction: ExtractStats,
     /// Both protocols' metrics, when the scene has ground truth.
     pub metrics: Option<Evaluation>,
+    /// Why `metrics` is `null` (no ground truth, scoring off, ground truth unreadable).
+    pub metrics_reason: Option<String>,
     /// The files written.
     pub files: Vec<String>,
 }
@@ -262,7 +285,8 @@ pub fn reconstruct_with(
     progress: &mut dyn FnMut(&StageProgress),
 ) -> Result<ReconstructReport, PipelineError> {
     let t_all = Instant::now();
-    let staging = StagedDir::new(out_dir)?;
+    let mut staging = StagedDir::new(out_dir, cfg.resume)?;
+    staging.set_outputs(is_output_name);
     let mut run = Stages {
         progress,
         seconds: StageSeconds::default(),
@@ -272,6 +296,9 @@ pub fn reconstruct_with(
         format!("loading {}", scene_dir.display()),
         |_| load(scene_dir, cfg),
     )?;
+    // From here on a failed or killed run can be resumed from its training state.
+    staging.keep_on_failure(true);
+    let resumed = staging.resumed() && staging.path(STATE_FILE).is_file();
     let (field, trained) = run.stage(Stage::Train, "training".into(), |p| {
         train(&scene, cfg, &staging, p)
     })?;
@@ -284,10 +311,10 @@ pub fn reconstruct_with(
         fit(fitter, &extraction, p)
     })?;
     let gt_dir = cfg.gt_dir.clone().unwrap_or_else(|| scene.gt_dir());
-    let metrics = run.stage(
+    let (metrics, metrics_reason) = run.stage(
         Stage::Evaluate,
         format!("scoring against {}", gt_dir.display()),
-        |_| evaluate(&curves, &gt_dir, cfg),
+        |_| Ok(evaluate(&curves, &gt_dir, cfg)),
     )?;
     run.stage(Stage::Write, "writing curves and previews".into(), |_| {
         write_outputs(&scene, &curves, cfg, &staging)
@@ -301,6 +328,8 @@ pub fn reconstruct_with(
         output: out_dir.to_path_buf(),
         settings: cfg.clone(),
         edge_maps: scene.edge_origin,
+        skipped_views: scene.skipped.clone(),
+        resumed,
         seconds,
         counts: Counts {
             views: scene.views.len(),
@@ -315,6 +344,7 @@ pub fn reconstruct_with(
         training: trained.summary(),
         extraction: extraction.stats,
         metrics,
+        metrics_reason,
         files: Vec::new(),
     };
     report.files = staging.names();
@@ -369,18 +399,11 @@ fn load(scene_dir: &Path, cfg: &ReconstructConfig) -> Result<Scene, PipelineErro
             resolution: cfg.resolution,
             edges: cfg.edges,
             load_alpha: cfg.silhouette_filter.is_some_and(|f| f.uses_masks()),
+            strict: cfg.strict,
             ..LoadOptions::default()
         },
     )?;
-    if scene.views.len() < MIN_VIEWS {
-        return Err(PipelineError::BadScene {
-            path: scene_dir.to_path_buf(),
-            detail: format!(
-                "the scene has {} training view(s); reconstruction needs at least {MIN_VIEWS}",
-                scene.views.len()
-            ),
-        });
-    }
+    scene.require_views(MIN_VIEWS)?;
     Ok(scene)
 }
 
@@ -395,8 +418,11 @@ fn train(
     let mut field = nef_render::field_for_scene(cfg.field, scene, cfg.train.seed)?;
     let train_cfg = TrainConfig {
         checkpoint_path: None,
+        state_path: Some(staging.path(STATE_FILE)),
+        resume: cfg.resume,
         ..cfg.train.clone()
     };
+    check_training_memory(scene, &field, &train_cfg)?;
     let trained = nef_render::train(scene, &mut field, &train_cfg, |p| {
         progress(
             p.fraction,
@@ -468,20 +494,68 @@ fn fit(
 }
 
 /// Evaluate: both protocols against the ground truth, when there is one and scoring is on.
+/// It never fails the run: without scores it says why (and warns when the ground truth is
+/// there but cannot be read).
 fn evaluate(
     curves: &CurveSet,
     gt_dir: &Path,
     cfg: &ReconstructConfig,
-) -> Result<Option<Evaluation>, PipelineError> {
-    if !(cfg.evaluate && gt_dir.is_dir()) {
-        return Ok(None);
+) -> (Option<Evaluation>, Option<String>) {
+    if !cfg.evaluate {
+        return (None, Some("scoring was turned off".into()));
     }
-    let gt = nef_eval::load_ground_truth(gt_dir, None)?;
-    Ok(Some(nef_eval::evaluate_curves(
-        curves,
-        &gt,
-        Protocols::Both,
-    )))
+    if !gt_dir.is_dir() {
+        return (
+            None,
+            Some(format!(
+                "no ground truth: {} does not exist",
+                gt_dir.display()
+            )),
+        );
+    }
+    match nef_eval::load_ground_truth(gt_dir, None) {
+        Ok(gt) => (
+            Some(nef_eval::evaluate_curves(curves, &gt, Protocols::Both)),
+            None,
+        ),
+        Err(e) => {
+            let reason = format!("the ground truth cannot be read: {e}");
+            tracing::warn!("no scores: {reason}");
+            (None, Some(reason))
+        }
+    }
+}
+
+/// Refuses a training run that would not fit in the memory available: the field at its
+/// finest resolution, Adam's two moments and one gradient buffer per work chunk.
+fn check_training_memory(
+    scene: &Scene,
+    field: &AnyField,
+    cfg: &TrainConfig,
+) -> Result<(), PipelineError> {
+    let Some(available) = nef_data::available_memory() else {
+        return Ok(());
+    };
+    let params = nef_render::final_num_params(field, cfg);
+    let chunks = if cfg.chunks == 0 {
+        rayon::current_num_threads()
+    } else {
+        cfg.chunks
+    };
+    let needed = (params as u64) * 4 * (3 + chunks as u64);
+    if needed > available {
+        return Err(PipelineError::BadScene {
+            path: scene.root.clone(),
+            detail: format!(
+                "training a {} field of {params} parameters needs about {} MiB, but only {} MiB \
+                 are available",
+                field.spec().kind(),
+                needed >> 20,
+                available >> 20
+            ),
+        });
+    }
+    Ok(())
 }
 
 /// Write: the curves (JSON, OBJ) and the previews.
@@ -525,4 +599,62 @@ fn save_png(img: &image::RgbImage, path: &Path) -> Result<(), PipelineError> {
     })?;
     nef_io::write_atomic(path, |w| w.write_all(&bytes))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nef_curves::Curve;
+    use nef_geometry::Point3;
+
+    #[test]
+    fn scoring_never_fails_a_run_and_says_why_there_are_no_scores() {
+        let curves = CurveSet::new(vec![Curve::line(
+            Point3::new(0.0, 0.0, 0.0),
+            Point3::new(1.0, 0.0, 0.0),
+        )]);
+        let cfg = ReconstructConfig::default();
+        let d = tempfile::tempdir().unwrap();
+        let (m, why) = evaluate(&curves, &d.path().join("gt"), &cfg);
+        assert!(m.is_none() && why.unwrap().contains("does not exist"));
+        // Unreadable ground truth: a features file that is not YAML.
+        let gt = d.path().join("gt");
+        std::fs::create_dir_all(&gt).unwrap();
+        std::fs::write(gt.join("00000001_x_features_000.yml"), "curves: [").unwrap();
+        std::fs::write(gt.join("stats.json"), "{").unwrap();
+        let (m, why) = evaluate(&curves, &gt, &cfg);
+        let why = why.unwrap();
+        assert!(m.is_none() && why.contains("cannot be read"), "{why}");
+        let off = ReconstructConfig {
+            evaluate: false,
+            ..ReconstructConfig::default()
+        };
+        assert!(evaluate(&curves, &gt, &off).1.unwrap().contains("off"));
+        // Exact curves score.
+        CurveSet::new(vec![Curve::line(
+            Point3::new(0.0, 0.0, 0.0),
+            Point3::new(1.0, 0.0, 0.0),
+        )])
+        .write_json(gt.join("curves.json"))
+        .unwrap();
+        std::fs::remove_file(gt.join("00000001_x_features_000.yml")).unwrap();
+        let (m, why) = evaluate(&curves, &gt, &cfg);
+        assert!(why.is_none());
+        assert!(m.unwrap().nef.unwrap().fscore > 0.99);
+    }
+
+    #[test]
+    fn output_names_are_recognised() {
+        for n in [
+            "curves.json",
+            "field.nef",
+            "preview_view_2.png",
+            "report.json",
+        ] {
+            assert!(is_output_name(n), "{n}");
+        }
+        for n in ["notes.txt", "preview.txt", "my.png"] {
+            assert!(!is_output_name(n), "{n}");
+        }
+    }
 }

@@ -106,7 +106,23 @@ pub struct TrainConfig {
     pub checkpoint_every: u64,
     /// Where checkpoints go (none when `None`).
     pub checkpoint_path: Option<PathBuf>,
+    /// Where the resumable training state goes (`None`: never written).
+    #[serde(default)]
+    pub state_path: Option<PathBuf>,
+    /// Seconds between two writes of the training state (it is also written at the end).
+    #[serde(default = "default_state_every")]
+    pub state_every_seconds: f64,
+    /// Start from the state at `state_path` when there is one.
+    #[serde(default)]
+    pub resume: bool,
 }
+
+fn default_state_every() -> f64 {
+    DEFAULT_STATE_EVERY_SECONDS
+}
+
+/// Default seconds between two writes of the training state.
+pub const DEFAULT_STATE_EVERY_SECONDS: f64 = 5.0;
 
 impl TrainConfig {
     /// The fast voxel field's recipe: 64^3 -> 128^3 -> 256^3 over an occupancy grid from
@@ -137,6 +153,9 @@ impl TrainConfig {
             log_every: 10,
             checkpoint_every: 0,
             checkpoint_path: None,
+            state_path: None,
+            state_every_seconds: DEFAULT_STATE_EVERY_SECONDS,
+            resume: false,
         }
     }
 
@@ -216,7 +235,23 @@ impl TrainConfig {
         {
             return bad("the occupancy sampler needs a positive step and resolution");
         }
+        if !(self.state_every_seconds.is_finite() && self.state_every_seconds >= 0.0) {
+            return bad("state_every_seconds must be a non-negative number");
+        }
         Ok(())
+    }
+
+    /// The settings a resumed run must share with the one it continues (everything but
+    /// where files go and whether to resume).
+    pub(crate) fn identity(&self) -> Self {
+        Self {
+            checkpoint_path: None,
+            checkpoint_every: 0,
+            state_path: None,
+            state_every_seconds: 0.0,
+            resume: false,
+            ..self.clone()
+        }
     }
 }
 

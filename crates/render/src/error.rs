@@ -36,6 +36,24 @@ pub enum RenderError {
         /// The loss value.
         loss: f32,
     },
+    /// A training state file cannot be used.
+    #[error("{}: bad training state: {detail}", .path.display())]
+    BadState {
+        /// The state file.
+        path: PathBuf,
+        /// What is wrong.
+        detail: String,
+    },
+    /// A training state belongs to another run (other settings, scene or field).
+    #[error(
+        "{}: the saved training state is of another run (its settings, scene or field \
+         differ); start afresh without --resume",
+        .path.display()
+    )]
+    StateMismatch {
+        /// The state file.
+        path: PathBuf,
+    },
     /// Writing a report failed.
     #[error("{}: {detail}", .path.display())]
     Write {

@@ -149,6 +149,27 @@ impl OccupancyGrid {
         self.cells.iter().filter(|&&c| c).count()
     }
 
+    /// The cells as bits (x fastest), for saving the training state.
+    pub(crate) fn to_bits(&self) -> Vec<u64> {
+        let mut bits = vec![0u64; self.cells.len().div_ceil(64)];
+        for (i, _) in self.cells.iter().enumerate().filter(|(_, c)| **c) {
+            bits[i / 64] |= 1 << (i % 64);
+        }
+        bits
+    }
+
+    /// Sets the cells from [`OccupancyGrid::to_bits`]; `false` (and no change) when the
+    /// length does not fit the grid.
+    pub(crate) fn set_bits(&mut self, bits: &[u64]) -> bool {
+        if bits.len() != self.cells.len().div_ceil(64) {
+            return false;
+        }
+        for (i, c) in self.cells.iter_mut().enumerate() {
+            *c = bits[i / 64] >> (i % 64) & 1 == 1;
+        }
+        true
+    }
+
     /// Side length of a cell along x.
     pub fn cell_size(&self) -> f32 {
         self.size[0]

@@ -7,8 +7,8 @@ use std::time::Instant;
 
 use nef_data::Scene;
 use nef_field::{
-    Adam, AdamConfig, AnyField, FieldCheckpoint, FieldError, HashGridField, NefMlp, SpecField,
-    VoxelField, mark, mask_words, merge_masked,
+    Adam, AdamConfig, AnyField, FieldCheckpoint, FieldError, FieldSpec, HashGridField, NefMlp,
+    SpecField, VoxelField, mark, mask_words, merge_masked,
 };
 use rand::SeedableRng;
 use rand_pcg::Pcg32;
@@ -24,6 +24,7 @@ use crate::model::{
 };
 use crate::rays::{RayPool, TrainRay};
 use crate::sampler::{BackProjection, OccupancyGrid, OccupancySampler, Sampler, StratifiedSampler};
+use crate::state::{STATE_VERSION, StateHeader, TrainState, fingerprint, save_state};
 
 /// What the trainer needs of a field beyond [`nef_field::Field`]: its spec (for checkpoints)
 /// and coarse-to-fine resampling (a no-op by default). Sparse gradients come from
@@ -35,6 +36,18 @@ pub trait Trainable: SpecField {
         let _ = resolution;
         Ok(false)
     }
+
+    /// Takes the shape of `spec` (a resumed run's field, saved at a finer resolution), its
+    /// parameters to be filled in; refuses a spec it cannot take.
+    fn reshape(&mut self, spec: &FieldSpec) -> Result<(), FieldError> {
+        if *spec == self.spec() {
+            Ok(())
+        } else {
+            Err(FieldError::InvalidConfig {
+                detail: format!("cannot take the shape of a saved {} field", spec.kind()),
+            })
+        }
+    }
 }
 
 impl Trainable for VoxelField {
@@ -44,6 +57,21 @@ impl Trainable for VoxelField {
         }
         *self = self.upsampled(resolution)?;
         Ok(true)
+    }
+
+    fn reshape(&mut self, spec: &FieldSpec) -> Result<(), FieldError> {
+        match spec {
+            FieldSpec::Voxel(c) => {
+                *self = VoxelField::new(*c)?;
+                Ok(())
+            }
+            other => Err(FieldError::InvalidConfig {
+                detail: format!(
+                    "a voxel field cannot take the shape of a {} field",
+                    other.kind()
+                ),
+            }),
+        }
     }
 }
 
@@ -57,6 +85,36 @@ impl Trainable for AnyField {
             AnyField::Hashgrid(f) => f.set_resolution(resolution),
             AnyField::Mlp(f) => f.set_resolution(resolution),
         }
+    }
+
+    fn reshape(&mut self, spec: &FieldSpec) -> Result<(), FieldError> {
+        if spec.kind() != self.spec().kind() {
+            return Err(FieldError::InvalidConfig {
+                detail: format!(
+                    "a {} field cannot take the shape of a {} field",
+                    self.spec().kind(),
+                    spec.kind()
+                ),
+            });
+        }
+        *self = spec.build(0)?;
+        Ok(())
+    }
+}
+
+/// The number of parameters `field` will have at the end of training with `cfg` (a voxel
+/// grid grows with the coarse-to-fine schedule; the other fields keep their size).
+pub fn final_num_params<F: Trainable>(field: &F, cfg: &TrainConfig) -> usize {
+    match field.spec() {
+        FieldSpec::Voxel(c) => {
+            let r = cfg
+                .upsample
+                .iter()
+                .map(|&(_, r)| r)
+                .fold(c.resolution, usize::max);
+            2 * r * r * r
+        }
+        _ => field.num_params(),
     }
 }
 
@@ -354,17 +412,27 @@ pub fn train<F: Trainable>(
     config.validate()?;
     let start = Instant::now();
     let mut t = Trainer::new(scene, field, config)?;
+    if let Some(path) = &config.state_path
+        && config.resume
+        && path.is_file()
+    {
+        let state = TrainState::load(path)?;
+        t.restore(field, state, path)?;
+        tracing::info!(step = t.step, "resuming training from {}", path.display());
+    }
     let setup_seconds = start.elapsed().as_secs_f64();
     let clock = Instant::now();
+    let before = t.seconds_before;
+    let mut last_state = 0.0;
     loop {
-        let frac = t.progress_at(clock.elapsed().as_secs_f64());
+        let frac = t.progress_at(before + clock.elapsed().as_secs_f64());
         if frac >= 1.0 {
             break;
         }
         t.upsample_if_due(field, frac)?;
         t.prune_if_due(field);
         let stats = t.step(field, frac)?;
-        let secs = clock.elapsed().as_secs_f64();
+        let secs = before + clock.elapsed().as_secs_f64();
         t.log(&stats, secs);
         progress(&Progress {
             step: t.step,
@@ -374,8 +442,13 @@ pub fn train<F: Trainable>(
             rays_per_second: t.total_rays as f64 / secs.max(1e-9),
         });
         t.checkpoint_if_due(field, scene)?;
+        if secs - last_state >= config.state_every_seconds {
+            t.save_state(field, secs)?;
+            last_state = secs;
+        }
     }
-    let train_secs = clock.elapsed().as_secs_f64();
+    let train_secs = before + clock.elapsed().as_secs_f64();
+    t.save_state(field, train_secs)?;
     if let Some(path) = &config.checkpoint_path {
         FieldCheckpoint::of(&*field, checkpoint_meta(t.step, t.beta[0], scene)).save(path)?;
     }
@@ -394,6 +467,23 @@ pub fn train<F: Trainable>(
         config: config.clone(),
     };
     Ok(Trained { report, occupancy })
+}
+
+/// The fingerprint of a run: the settings, the scene's views and the field it starts from.
+fn run_fingerprint(
+    scene: &Scene,
+    config: &TrainConfig,
+    spec: &FieldSpec,
+) -> Result<String, RenderError> {
+    let first = scene.views.first().map(|v| (v.edge.width, v.edge.height));
+    let names: Vec<&str> = scene.views.iter().map(|v| v.name.as_str()).collect();
+    let what =
+        serde_json::to_vec(&(config.identity(), &scene.root, names, first, spec)).map_err(|e| {
+            RenderError::InvalidConfig {
+                detail: format!("cannot describe the run: {e}"),
+            }
+        })?;
+    Ok(fingerprint(&what))
 }
 
 /// One step's losses.
@@ -420,6 +510,10 @@ struct Trainer<'a, T> {
     next_upsample: usize,
     step: u64,
     total_rays: u64,
+    /// Training seconds of the run this one resumed.
+    seconds_before: f64,
+    /// What a resumed run must share with this one.
+    fingerprint: String,
 }
 
 impl<'a, T: Default + Send> Trainer<'a, T> {
@@ -441,6 +535,7 @@ impl<'a, T: Default + Send> Trainer<'a, T> {
             });
         }
         let pool = RayPool::new(scene, sampler.grid())?;
+        let fingerprint = run_fingerprint(scene, config, &field.spec())?;
         let n_chunks = if config.chunks == 0 {
             rayon::current_num_threads()
         } else {
@@ -474,7 +569,87 @@ impl<'a, T: Default + Send> Trainer<'a, T> {
             next_upsample: 0,
             step: 0,
             total_rays: 0,
+            seconds_before: 0.0,
+            fingerprint,
         })
+    }
+
+    /// Continues from a saved state: the field's shape and parameters, both optimisers,
+    /// the occupancy grid, the counters and the loss curve.
+    fn restore<F: Trainable<Tape = T>>(
+        &mut self,
+        field: &mut F,
+        s: TrainState,
+        path: &std::path::Path,
+    ) -> Result<(), RenderError> {
+        let bad = |detail: String| RenderError::BadState {
+            path: path.to_path_buf(),
+            detail,
+        };
+        let h = s.header;
+        if h.fingerprint != self.fingerprint {
+            return Err(RenderError::StateMismatch {
+                path: path.to_path_buf(),
+            });
+        }
+        field.reshape(&h.spec).map_err(|e| bad(e.to_string()))?;
+        if field.num_params() != s.params.len() {
+            return Err(bad(format!(
+                "{} parameters for a field of {}",
+                s.params.len(),
+                field.num_params()
+            )));
+        }
+        field.params_mut().copy_from_slice(&s.params);
+        self.adam = Adam::from_moments(self.adam_cfg, s.adam_m, s.adam_v, h.adam_steps)
+            .ok_or_else(|| bad("the Adam moments differ in length".into()))?;
+        let (m, v, bt) = h.beta_adam;
+        self.beta = [h.beta];
+        self.beta_adam = Adam::from_moments(self.beta_adam.config, vec![m], vec![v], bt)
+            .ok_or_else(|| bad("beta's Adam state".into()))?;
+        let n = field.num_params();
+        self.chunks = (0..h.chunks.max(1)).map(|_| Chunk::new(n)).collect();
+        match (&mut self.sampler, s.occupancy) {
+            (AnySampler::Occupancy(o), Some(bits)) => {
+                if !o.grid.set_bits(&bits) {
+                    return Err(bad("the occupancy grid has another size".into()));
+                }
+            }
+            (AnySampler::Stratified(_), None) => {}
+            _ => return Err(bad("the sampler differs".into())),
+        }
+        self.curve = h.curve;
+        self.next_upsample = h.next_upsample;
+        self.step = h.step;
+        self.total_rays = h.total_rays;
+        self.seconds_before = h.seconds;
+        Ok(())
+    }
+
+    /// Writes the resumable state to `config.state_path`, when there is one.
+    fn save_state<F: Trainable<Tape = T>>(&self, field: &F, secs: f64) -> Result<(), RenderError> {
+        let Some(path) = &self.config.state_path else {
+            return Ok(());
+        };
+        let (m, v) = self.adam.moments();
+        let (bm, bv) = self.beta_adam.moments();
+        let header = StateHeader {
+            version: STATE_VERSION,
+            fingerprint: self.fingerprint.clone(),
+            step: self.step,
+            total_rays: self.total_rays,
+            next_upsample: self.next_upsample,
+            chunks: self.chunks.len(),
+            beta: self.beta[0],
+            beta_adam: (bm[0], bv[0], self.beta_adam.steps()),
+            adam_steps: self.adam.steps(),
+            seconds: secs,
+            spec: field.spec(),
+            curve: self.curve.clone(),
+            arrays: Vec::new(),
+        };
+        let bits = self.sampler.grid().map(OccupancyGrid::to_bits);
+        save_state(path, &header, field.params(), m, v, bits.as_deref())
     }
 
     /// Training progress in \[0, 1\] after `self.step` steps and `secs` seconds.

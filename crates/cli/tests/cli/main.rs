@@ -4,4 +4,5 @@
 mod common;
 mod eval;
 mod extract;
+mod runs;
 mod train;

@@ -88,20 +88,20 @@ fn blank_edge_maps_are_a_clear_error() {
 }
 
 #[test]
-fn a_missing_image_is_named() {
+fn a_missing_image_is_skipped_with_a_warning_or_refused_with_strict() {
     let d = tempfile::tempdir().unwrap();
     write_scene(d.path(), false);
     std::fs::remove_file(d.path().join("train/3.png")).unwrap();
-    let o = nef(&[
-        "train",
-        "--scene",
-        d.path().to_str().unwrap(),
-        "-o",
-        d.path().join("o").to_str().unwrap(),
-    ]);
-    assert!(!o.status.success());
-    let e = stderr(&o);
-    assert!(e.contains("3.png") && !e.contains("panicked"), "{e}");
+    let (s, o) = (d.path().to_str().unwrap(), d.path().join("o"));
+    let o = o.to_str().unwrap();
+    let out = nef(&["train", "--scene", s, "-o", o, "--steps", "3"]);
+    let e = stderr(&out);
+    assert!(out.status.success(), "{e}");
+    assert!(e.contains("skipping view 3") && e.contains("3.png"), "{e}");
+    expect_error(
+        &["train", "--scene", s, "-o", o, "--steps", "3", "--strict"],
+        &["3.png"],
+    );
 }
 
 #[test]

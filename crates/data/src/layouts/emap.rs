@@ -7,7 +7,10 @@ use nef_geometry::{Convention, Intrinsics, Pose};
 use serde::Deserialize;
 
 use crate::DataError;
-use crate::frames::{CameraSpec, FrameSpec, Parsed, check_near_far, file_name_of, parse_aabb};
+use crate::frames::{
+    CameraSpec, FrameSpec, Parsed, check_near_far, file_name_of, frame_name, parse_aabb,
+    split_frames,
+};
 use crate::json::{JsonMatrix, read_json, to_matrix, to_matrix3_or_4};
 use crate::options::{EdgeMaps, LoadOptions, Split};
 
@@ -62,49 +65,54 @@ pub(crate) fn parse(root: &Path, opts: &LoadOptions) -> Result<Parsed, DataError
     if !edge_dir.is_dir() && opts.edges == EdgeMaps::Files {
         return Err(DataError::MissingFolder { path: edge_dir });
     }
-    let frames = meta
-        .frames
-        .iter()
-        .enumerate()
-        .map(|(index, fr)| {
-            let m: Matrix4<f64> = to_matrix::<4, 4>(
-                &fr.camtoworld,
-                &format!("frame {index}: camtoworld"),
-                &json_path,
-            )?;
-            let pose =
-                Pose::from_matrix(&m, Convention::OpenCv).map_err(|source| DataError::BadPose {
-                    path: json_path.clone(),
-                    frame: index,
-                    source,
-                })?;
-            let k = to_matrix3_or_4(
-                &fr.intrinsics,
-                &format!("frame {index}: intrinsics"),
-                &json_path,
-            )?;
-            Intrinsics::from_opencv_matrix(&k, meta.width.max(1), meta.height.max(1)).map_err(
-                |source| DataError::BadIntrinsics {
-                    path: json_path.clone(),
-                    frame: index,
-                    source,
-                },
-            )?;
-            // `rgb_path` may carry a folder prefix; the maps share its file name.
-            let name = file_name_of(&fr.rgb_path, &json_path, index)?;
-            Ok(FrameSpec {
-                index,
-                edge_path: edge_dir.join(&name),
-                rgb_path: root.join(COLOR_DIR).join(&name),
-                pose,
-                camera: CameraSpec::SizedK {
-                    k,
-                    width: meta.width,
-                    height: meta.height,
-                },
+    let results =
+        meta.frames
+            .iter()
+            .enumerate()
+            .map(|(index, fr)| {
+                let name = frame_name(Path::new(&fr.rgb_path));
+                let spec = (|| -> Result<FrameSpec, DataError> {
+                    let m: Matrix4<f64> = to_matrix::<4, 4>(
+                        &fr.camtoworld,
+                        &format!("frame {index}: camtoworld"),
+                        &json_path,
+                    )?;
+                    let pose = Pose::from_matrix(&m, Convention::OpenCv).map_err(|source| {
+                        DataError::BadPose {
+                            path: json_path.clone(),
+                            frame: index,
+                            source,
+                        }
+                    })?;
+                    let k = to_matrix3_or_4(
+                        &fr.intrinsics,
+                        &format!("frame {index}: intrinsics"),
+                        &json_path,
+                    )?;
+                    Intrinsics::from_opencv_matrix(&k, meta.width.max(1), meta.height.max(1))
+                        .map_err(|source| DataError::BadIntrinsics {
+                            path: json_path.clone(),
+                            frame: index,
+                            source,
+                        })?;
+                    // `rgb_path` may carry a folder prefix; the maps share its file name.
+                    let name = file_name_of(&fr.rgb_path, &json_path, index)?;
+                    Ok(FrameSpec {
+                        index,
+                        edge_path: edge_dir.join(&name),
+                        rgb_path: root.join(COLOR_DIR).join(&name),
+                        pose,
+                        camera: CameraSpec::SizedK {
+                            k,
+                            width: meta.width,
+                            height: meta.height,
+                        },
+                    })
+                })();
+                (index, name, spec)
             })
-        })
-        .collect::<Result<Vec<_>, DataError>>()?;
+            .collect();
+    let (frames, skipped) = split_frames(results, opts.strict)?;
     let bounds = parse_aabb(&meta.scene_box.aabb, "scene_box.aabb", &json_path)?;
     let (near, far) = check_near_far(meta.scene_box.near, meta.scene_box.far, &json_path)?;
     let world_to_gt = match &meta.worldtogt {
@@ -123,6 +131,7 @@ pub(crate) fn parse(root: &Path, opts: &LoadOptions) -> Result<Parsed, DataError
     Ok(Parsed {
         json_path,
         frames,
+        skipped,
         bounds,
         near,
         far,

@@ -7,7 +7,9 @@ use nef_geometry::{Aabb, Convention, Intrinsics, Pose};
 use serde::Deserialize;
 
 use crate::DataError;
-use crate::frames::{CameraSpec, FrameSpec, Parsed, check_near_far, parse_aabb};
+use crate::frames::{
+    CameraSpec, FrameSpec, Parsed, check_near_far, frame_name, parse_aabb, split_frames,
+};
 use crate::json::{JsonMatrix, read_json, to_matrix};
 use crate::options::{LoadOptions, Split};
 
@@ -48,12 +50,20 @@ pub(crate) fn parse(root: &Path, opts: &LoadOptions) -> Result<Parsed, DataError
     };
     let json_path = root.join(json_name);
     let t: Transforms = read_json(&json_path)?;
-    let frames = t
+    let results = t
         .frames
         .iter()
         .enumerate()
-        .map(|(index, fr)| frame_spec(root, &json_path, split_name, &t, index, fr))
-        .collect::<Result<Vec<_>, _>>()?;
+        .map(|(index, fr)| {
+            let name = frame_name(&image_path(root, &fr.file_path));
+            (
+                index,
+                name,
+                frame_spec(root, &json_path, split_name, &t, index, fr),
+            )
+        })
+        .collect();
+    let (frames, skipped) = split_frames(results, opts.strict)?;
     let bounds = match &t.aabb {
         Some(a) => parse_aabb(a, "aabb", &json_path)?,
         None => Aabb::cube(DEFAULT_BOUNDS.0, DEFAULT_BOUNDS.1)?,
@@ -66,6 +76,7 @@ pub(crate) fn parse(root: &Path, opts: &LoadOptions) -> Result<Parsed, DataError
     Ok(Parsed {
         json_path,
         frames,
+        skipped,
         bounds,
         near,
         far,

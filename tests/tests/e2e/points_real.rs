@@ -2,7 +2,6 @@
 //! truth (a Gaussian tube of sigma = 1.5 cells around the sharp curves) is extracted at 256^3
 //! over [-0.1, 1.1]^3 and scored with both protocols. This isolates the extraction's own
 //! error from the field's: a trained field can only do worse.
-#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -92,6 +91,7 @@ impl EdgeDensity for IdealField {
 }
 
 #[test]
+#[cfg_attr(not(nef_data), ignore = "needs NEF_DATA (the shared real data)")]
 fn an_ideal_field_of_object_6_scores_near_the_floor() {
     let Some(dir) = abc_object("00000006") else {
         return;

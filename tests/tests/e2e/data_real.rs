@@ -19,6 +19,7 @@ fn target() -> Point3<f64> {
 }
 
 #[test]
+#[cfg_attr(not(nef_data), ignore = "needs NEF_DATA (the shared real data)")]
 fn frame0_native_resolution() {
     let Some(dir) = scene_dir() else { return };
     let s = load_scene(&dir, &LoadOptions::default()).unwrap();
@@ -39,6 +40,7 @@ fn frame0_native_resolution() {
 }
 
 #[test]
+#[cfg_attr(not(nef_data), ignore = "needs NEF_DATA (the shared real data)")]
 fn train_at_400_and_val() {
     let Some(dir) = scene_dir() else { return };
     let opts = LoadOptions {
@@ -85,6 +87,7 @@ fn train_at_400_and_val() {
 }
 
 #[test]
+#[cfg_attr(not(nef_data), ignore = "needs NEF_DATA (the shared real data)")]
 fn rgb_renders_load() {
     let Some(dir) = scene_dir() else { return };
     let opts = LoadOptions {

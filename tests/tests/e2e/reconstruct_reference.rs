@@ -2,14 +2,14 @@
 //! original NEF's shipped stage-2 curves under both protocols (NEF-REFERENCE.md: NEF CD
 //! 0.018396, F 0.9961; strict accuracy 8.299, completeness 8.453, F@0.005 18.81, F@0.01
 //! 65.88). Needs NEF_DATA.
-#![allow(clippy::unwrap_used, clippy::expect_used)]
 
-mod common;
+use crate::common;
 
 use nef_data::EdgeOrigin;
 use nef_pipeline::{ReconstructConfig, reconstruct};
 
 #[test]
+#[cfg_attr(not(nef_data), ignore = "needs NEF_DATA (the shared real data)")]
 fn default_reconstruction_beats_the_original_curves() {
     let Some(dir) = common::abc_object("00000006") else {
         return;

@@ -1,7 +1,7 @@
 //! `nef eval` reproduces the reference scores of the original NEF's shipped outputs on ABC
 //! object 00000006 (NEF-REFERENCE.md, section 5). Needs NEF_DATA.
 
-mod common;
+use crate::common;
 
 use common::{abc_object, close};
 use nef_cloud::Frame;
@@ -13,6 +13,7 @@ fn ground_truth(dir: &std::path::Path) -> GroundTruth {
 }
 
 #[test]
+#[cfg_attr(not(nef_data), ignore = "needs NEF_DATA (the shared real data)")]
 fn stage2_cubics_match_the_reference() {
     let Some(dir) = abc_object("00000006") else {
         return;
@@ -43,6 +44,7 @@ fn stage2_cubics_match_the_reference() {
 }
 
 #[test]
+#[cfg_attr(not(nef_data), ignore = "needs NEF_DATA (the shared real data)")]
 fn stage1_lines_match_the_reference() {
     let Some(dir) = abc_object("00000006") else {
         return;
@@ -63,6 +65,7 @@ fn stage1_lines_match_the_reference() {
 }
 
 #[test]
+#[cfg_attr(not(nef_data), ignore = "needs NEF_DATA (the shared real data)")]
 fn point_cloud_matches_the_reference() {
     let Some(dir) = abc_object("00000006") else {
         return;
@@ -90,6 +93,7 @@ fn point_cloud_matches_the_reference() {
 }
 
 #[test]
+#[cfg_attr(not(nef_data), ignore = "needs NEF_DATA (the shared real data)")]
 fn strict_ground_truth_has_the_reference_size() {
     let Some(dir) = abc_object("00000006") else {
         return;

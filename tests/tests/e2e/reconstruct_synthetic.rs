@@ -1,6 +1,5 @@
 //! The whole pipeline on a small synthetic object: its curves come back within tolerance,
 //! the output files parse back, and bad inputs leave nothing behind.
-#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::Path;
 
@@ -39,6 +38,15 @@ fn scene(dir: &Path, name: &str, size: u32, views: usize) -> std::path::PathBuf 
 fn reconstructs_a_box_and_its_outputs_parse_back() {
     let d = tempfile::tempdir().unwrap();
     let scene_dir = scene(d.path(), "box", 160, 24);
+    // Data from the wild: one render cut short, one edge map of random bytes. Both views
+    // are skipped and listed; the other 22 reconstruct the box.
+    let render = scene_dir.join("train_img/5_colors.png");
+    let bytes = std::fs::read(&render).unwrap();
+    std::fs::write(&render, &bytes[..bytes.len() / 3]).unwrap();
+    let noise: Vec<u8> = (0..4096u32)
+        .map(|i| (i.wrapping_mul(2_654_435_761) >> 11) as u8)
+        .collect();
+    std::fs::write(scene_dir.join("train/9_colors.png"), noise).unwrap();
     let out = d.path().join("out");
     let cfg = ReconstructConfig {
         keep_field: true,
@@ -72,6 +80,18 @@ fn reconstructs_a_box_and_its_outputs_parse_back() {
     assert_eq!(rep.training.steps, 400);
     // The renders have a transparent background, so the default detects edges on them.
     assert_eq!(rep.edge_maps, nef_data::EdgeOrigin::Detected);
+    // Both views are skipped: the truncated render, and the view whose edge-map file is
+    // damaged (its edges are detected on its render, but its files are suspect).
+    let skipped: Vec<&str> = rep.skipped_views.iter().map(|v| v.name.as_str()).collect();
+    assert_eq!(skipped, ["5_colors", "9_colors"], "{:?}", rep.skipped_views);
+    assert!(
+        rep.skipped_views[0]
+            .reason
+            .contains("train_img/5_colors.png")
+    );
+    assert!(rep.skipped_views[1].reason.contains("train/9_colors.png"));
+    assert_eq!(rep.counts.views, 22);
+    assert_eq!(rep.metrics_reason, None);
     let (_, meta) = nef_field::AnyField::load(out.join("field.nef")).unwrap();
     assert_eq!(meta.step, 400);
     // No staging folder is left beside the output.
@@ -123,7 +143,7 @@ fn bad_scenes_and_outputs_fail_cleanly() {
     // Fewer than 2 views.
     let one = scene(d.path(), "box", 32, 1);
     let e = reconstruct(&one, &out, &small_config(), &mut |_| {}).unwrap_err();
-    assert!(e.to_string().contains("at least 2"), "{e}");
+    assert!(e.to_string().contains("2 needed"), "{e}");
     assert!(!out.exists());
     // An output path that is a file cannot be written.
     let file = d.path().join("file");
@@ -137,4 +157,60 @@ fn bad_scenes_and_outputs_fail_cleanly() {
         .filter(|e| e.file_name().to_string_lossy().contains("partial"))
         .collect();
     assert!(leftovers.is_empty(), "staging folders left: {leftovers:?}");
+}
+
+/// A run stopped during training (here by a panic in the progress callback, as a kill would
+/// stop it) resumes from its last saved state and ends with the curves of a run that was
+/// never stopped, bit for bit.
+#[test]
+fn a_stopped_run_resumes_to_the_same_curves() {
+    let d = tempfile::tempdir().unwrap();
+    let scene_dir = scene(d.path(), "l-bracket", 128, 20);
+    let mut cfg = small_config();
+    cfg.train.steps = Some(240);
+    cfg.train.state_every_seconds = 0.2;
+    cfg.evaluate = false;
+    cfg.previews = 0;
+    let whole = d.path().join("whole");
+    let a = reconstruct(&scene_dir, &whole, &cfg, &mut |_| {}).unwrap();
+    assert!(!a.resumed);
+    let out = d.path().join("out");
+    let stopped = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        let _ = reconstruct(&scene_dir, &out, &cfg, &mut |p| {
+            assert!(
+                !(p.stage == nef_pipeline::Stage::Train && p.fraction > 0.6),
+                "stopped"
+            );
+        });
+    }));
+    assert!(stopped.is_err());
+    assert!(!out.exists(), "a stopped run leaves no output folder");
+    let staged = d.path().join(".out.partial");
+    assert!(staged.join(".train-state").is_file());
+    let resumed = ReconstructConfig {
+        resume: true,
+        ..cfg.clone()
+    };
+    let b = reconstruct(&scene_dir, &out, &resumed, &mut |_| {}).unwrap();
+    assert!(b.resumed);
+    assert!(b.training.steps == 240 && !staged.exists());
+    assert_eq!(
+        std::fs::read(whole.join("curves.json")).unwrap(),
+        std::fs::read(out.join("curves.json")).unwrap()
+    );
+    assert_eq!(
+        std::fs::read(whole.join("points.ply")).unwrap(),
+        std::fs::read(out.join("points.ply")).unwrap()
+    );
+    // Resuming with other settings is refused, naming the state.
+    let mut other = resumed.clone();
+    other.train.seed = 7;
+    let stopped = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        let _ = reconstruct(&scene_dir, &out, &cfg, &mut |p| {
+            assert!(!(p.stage == nef_pipeline::Stage::Train && p.fraction > 0.3));
+        });
+    }));
+    assert!(stopped.is_err());
+    let e = reconstruct(&scene_dir, &out, &other, &mut |_| {}).unwrap_err();
+    assert!(e.to_string().contains("another run"), "{e}");
 }

@@ -15,6 +15,7 @@ fn data_file(rel: &str) -> Option<PathBuf> {
 }
 
 #[test]
+#[cfg_attr(not(nef_data), ignore = "needs NEF_DATA (the shared real data)")]
 fn nef_reference_point_cloud() {
     let Some(path) = data_file("abc-nef/00000006/nef-reference/points_voxel256.ply") else {
         return;

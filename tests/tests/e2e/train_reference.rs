@@ -6,7 +6,7 @@
 //! A step budget rather than wall time, so the test does the same work in the test profile
 //! as in release (the step count is about 60 s of release training on 2 cores).
 
-mod common;
+use crate::common;
 
 use nef_data::{LoadOptions, load_scene};
 use nef_eval::{Protocols, evaluate_points, load_ground_truth};
@@ -15,6 +15,7 @@ use nef_points::{ExtractConfig, Method, extract};
 use nef_render::{TrainConfig, field_for_scene, train};
 
 #[test]
+#[cfg_attr(not(nef_data), ignore = "needs NEF_DATA (the shared real data)")]
 fn voxel_field_beats_the_reference_point_cloud() {
     let Some(dir) = common::abc_object("00000006") else {
         return;

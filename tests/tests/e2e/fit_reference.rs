@@ -5,11 +5,9 @@
 //!
 //! `ablation` (ignored) prints the numbers of docs/curve-fitting.md:
 //! `NEF_DATA=/work/shared/data FIT_VARIANTS=default,default+nocl FIT_SEEDS=8 \
-//!  cargo test -p nef-tests --test fit_reference -- --ignored --nocapture`
+//!  cargo test -p nef-tests --test e2e fit_reference::ablation -- --ignored --nocapture`
 
-#![allow(clippy::unwrap_used, clippy::expect_used)] // test code may panic
-
-mod common;
+use crate::common;
 
 use std::path::Path;
 
@@ -46,6 +44,7 @@ fn line(label: &str, e: &Evaluation, curves: usize, seconds: f64) -> String {
 }
 
 #[test]
+#[cfg_attr(not(nef_data), ignore = "needs NEF_DATA (the shared real data)")]
 fn fits_the_reference_cloud_better_than_the_original() {
     let Some(dir) = common::abc_object("00000006") else {
         return;
