@@ -83,6 +83,18 @@ fn parse_bounds(s: &str) -> Result<Aabb, String> {
     Ok(b)
 }
 
+/// What `nef extract --json` prints.
+#[derive(serde::Serialize)]
+struct ExtractReport<'a> {
+    field: &'a std::path::Path,
+    output: &'a std::path::Path,
+    kind: nef_field::FieldKind,
+    bounds: Aabb,
+    config: &'a ExtractConfig,
+    stats: &'a nef_points::ExtractStats,
+    seconds_total: f64,
+}
+
 pub fn run(args: &ExtractArgs, quiet: bool) -> Result<()> {
     let t0 = Instant::now();
     let mut cfg = ExtractConfig {
@@ -144,15 +156,15 @@ pub fn run(args: &ExtractArgs, quiet: bool) -> Result<()> {
     let total = t0.elapsed().as_secs_f64();
     let s = &out.stats;
     if args.json {
-        let v = serde_json::json!({
-            "field": args.field,
-            "output": args.output,
-            "kind": kind,
-            "bounds": [[bounds.min.x, bounds.min.y, bounds.min.z], [bounds.max.x, bounds.max.y, bounds.max.z]],
-            "config": cfg,
-            "stats": s,
-            "seconds_total": total,
-        });
+        let v = ExtractReport {
+            field: &args.field,
+            output: &args.output,
+            kind,
+            bounds,
+            config: &cfg,
+            stats: s,
+            seconds_total: total,
+        };
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         println!(

@@ -9,7 +9,7 @@ use crate::DataError;
 
 /// A matrix as written in JSON: rows of numbers. `null` (and `NaN`/`Infinity`, which
 /// [`read_json`] turns into `null`) become NaN so the pose checks report them per frame.
-pub(crate) type JsonMatrix = Vec<Vec<Option<f64>>>;
+pub type JsonMatrix = Vec<Vec<Option<f64>>>;
 
 /// Reads and parses a JSON file. Python's `json.dump` writes `NaN`, `Infinity` and
 /// `-Infinity`, which are not JSON; they are read as `null` so that a NaN pose is reported

@@ -21,7 +21,9 @@ pub use detect::{EdgeDetector, StepMeasure, detect_edges, detect_edges_with_cue}
 pub use error::DataError;
 pub use frames::SkippedView;
 pub use images::{EdgeMap, RgbImage, alpha_of, load_alpha, load_edge_map, load_rgb};
+pub use json::JsonMatrix;
 pub use layouts::Layout;
+pub use layouts::nerf::{TransformsFile, TransformsFrame};
 pub use options::{EdgeMaps, EdgeOrigin, EdgeSource, LoadOptions, Split};
 pub use scene::{
     EMPTY_EDGE_THRESHOLD, FEW_VIEWS, MIN_VIEWS, Scene, View, available_memory, load_scene,

@@ -7,7 +7,6 @@ use image::{ImageBuffer, Luma, Rgba};
 use nef_geometry::{Camera, Convention, Intrinsics};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use serde_json::json;
 
 use crate::{
     EdgeMode, ObjectSpec, Renderer, SynthError, SynthObject, build, detector_edge_map, ideal_edges,
@@ -281,7 +280,7 @@ fn mkdir(p: &Path) -> Result<(), SynthError> {
     std::fs::create_dir_all(p).map_err(|e| SynthError::io(p, e))
 }
 
-fn write_json(path: &Path, value: &serde_json::Value) -> Result<(), SynthError> {
+fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<(), SynthError> {
     let text = serde_json::to_string_pretty(value).map_err(|e| SynthError::Parse {
         path: path.to_path_buf(),
         detail: e.to_string(),
@@ -317,49 +316,104 @@ fn write_scene(
         cams.par_iter()
             .enumerate()
             .try_for_each(|(i, cam)| write_view(dir, split, i, cam, opts, &renderer, object))?;
-        let frames: Vec<serde_json::Value> = cams
+        let rows = |n: usize, at: &dyn Fn(usize, usize) -> f64| -> nef_data::JsonMatrix {
+            (0..n)
+                .map(|r| (0..n).map(|c| Some(at(r, c))).collect())
+                .collect()
+        };
+        let frames = cams
             .iter()
             .enumerate()
             .map(|(i, cam)| {
                 let m = cam.pose.to_matrix(Convention::OpenGl);
                 let k = cam.intrinsics.to_opencv_matrix();
-                json!({
-                    "file_path": format!("./{split}/{i}_colors"),
-                    "transform_matrix": (0..4).map(|r| (0..4).map(|c| m[(r, c)]).collect::<Vec<_>>()).collect::<Vec<_>>(),
-                    "camera_intrinsics": (0..3).map(|r| (0..3).map(|c| k[(r, c)]).collect::<Vec<_>>()).collect::<Vec<_>>(),
-                })
+                nef_data::TransformsFrame {
+                    file_path: format!("./{split}/{i}_colors"),
+                    transform_matrix: rows(4, &|r, c| m[(r, c)]),
+                    camera_intrinsics: Some(rows(3, &|r, c| k[(r, c)])),
+                }
             })
             .collect();
-        write_json(
-            &dir.join(format!("transforms_{split}.json")),
-            &json!({
-                "camera_angle_x": opts.camera_angle_x,
-                "near": opts.camera_distance - 2.0,
-                "far": opts.camera_distance + 2.0,
-                "frames": frames,
-            }),
-        )?;
+        let file = nef_data::TransformsFile {
+            camera_angle_x: Some(opts.camera_angle_x),
+            frames,
+            aabb: None,
+            near: Some(opts.camera_distance - 2.0),
+            far: Some(opts.camera_distance + 2.0),
+        };
+        write_json(&dir.join(format!("transforms_{split}.json")), &file)?;
     }
     let gt = dir.join("gt");
     mkdir(&gt)?;
     object.curves.write_json(gt.join("curves.json"))?;
     object.mesh.write_obj(gt.join("mesh.obj"))?;
     let counts = object.curves.count_by_kind();
-    write_json(
-        &dir.join(SYNTH_JSON),
-        &json!({
-            "format": "nef-synth",
-            "version": 1,
-            "name": spec.name,
-            "hash": hash,
-            "spec": spec,
-            "options": opts,
-            "normalization": {"scale": object.scale, "center": [object.center.x, object.center.y, object.center.z]},
-            "curves": {"total": object.curves.len(), "lines": counts.lines, "polylines": counts.polylines},
-            "line_only": object.is_line_only(),
-            "depth_unit": DEPTH_UNIT,
-        }),
-    )
+    let record = SynthRecord {
+        format: "nef-synth".into(),
+        version: 1,
+        name: spec.name.clone(),
+        hash: hash.to_string(),
+        spec: spec.clone(),
+        options: opts.clone(),
+        normalization: SynthNormalization {
+            scale: object.scale,
+            center: [object.center.x, object.center.y, object.center.z],
+        },
+        curves: SynthCurveCounts {
+            total: object.curves.len(),
+            lines: counts.lines,
+            polylines: counts.polylines,
+        },
+        line_only: object.is_line_only(),
+        depth_unit: DEPTH_UNIT,
+    };
+    write_json(&dir.join(SYNTH_JSON), &record)
+}
+
+/// `synth.json`: what a generated scene is and how it was made (written last: its presence
+/// marks a complete scene in the cache).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SynthRecord {
+    /// `"nef-synth"`.
+    pub format: String,
+    /// Layout version of this record.
+    pub version: u32,
+    /// The object's name.
+    pub name: String,
+    /// Hash of the spec and options (the cache key).
+    pub hash: String,
+    /// The object.
+    pub spec: ObjectSpec,
+    /// The render options.
+    pub options: RenderOptions,
+    /// CAD-to-world normalisation.
+    pub normalization: SynthNormalization,
+    /// Ground-truth curve counts.
+    pub curves: SynthCurveCounts,
+    /// Whether every sharp edge is straight.
+    pub line_only: bool,
+    /// Units of the 16-bit depth images.
+    pub depth_unit: f64,
+}
+
+/// The object's normalisation into the unit cube.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SynthNormalization {
+    /// Scale.
+    pub scale: f64,
+    /// The CAD centre mapped to (0.5, 0.5, 0.5).
+    pub center: [f64; 3],
+}
+
+/// How many ground-truth curves of each kind.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SynthCurveCounts {
+    /// All.
+    pub total: usize,
+    /// Lines.
+    pub lines: usize,
+    /// Polylines.
+    pub polylines: usize,
 }
 
 fn write_view(

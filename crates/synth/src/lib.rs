@@ -16,8 +16,9 @@ pub use builtin::builtin_objects;
 pub use edges::{EdgeMode, detector_edge_map, ideal_edges};
 pub use error::SynthError;
 pub use generate::{
-    ABC_NEF_CAMERA_ANGLE_X, DEPTH_UNIT, GeneratedScene, RenderOptions, SYNTH_JSON, cache_dir,
-    generate, generate_cached, scene_hash,
+    ABC_NEF_CAMERA_ANGLE_X, DEPTH_UNIT, GeneratedScene, RenderOptions, SYNTH_JSON,
+    SynthCurveCounts, SynthNormalization, SynthRecord, cache_dir, generate, generate_cached,
+    scene_hash,
 };
 pub use mesh::{CIRCLE_SEGMENTS, FILLET_SEGMENTS, Mesh, QUARTER_SEGMENTS};
 pub use object::{MAX_SIDES, Solid, SynthObject, build};

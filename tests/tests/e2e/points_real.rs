@@ -3,7 +3,6 @@
 //! over [-0.1, 1.1]^3 and scored with both protocols. This isolates the extraction's own
 //! error from the field's: a trained field can only do worse.
 
-use std::path::PathBuf;
 use std::time::Instant;
 
 use nef_eval::{NearestIndex, Protocols, evaluate_points};
@@ -11,24 +10,7 @@ use nef_field::EdgeDensity;
 use nef_geometry::{Aabb, Point3};
 use nef_points::{ExtractConfig, Method, extract};
 
-/// The ABC-NEF object folder under `NEF_DATA`, or `None` (with a notice) when unset.
-fn abc_object(id: &str) -> Option<PathBuf> {
-    match std::env::var_os("NEF_DATA") {
-        Some(root) => {
-            let dir = PathBuf::from(root).join("abc-nef").join(id);
-            assert!(
-                dir.is_dir(),
-                "NEF_DATA is set but {} does not exist",
-                dir.display()
-            );
-            Some(dir)
-        }
-        None => {
-            eprintln!("NEF_DATA is not set: skipping this test on the real ABC-NEF data");
-            None
-        }
-    }
-}
+use crate::common::abc_object;
 
 /// A Gaussian tube around densely sampled curves, with a coarse occupancy mask so that
 /// the empty bulk of the grid costs no k-d tree query.

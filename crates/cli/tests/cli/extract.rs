@@ -68,7 +68,7 @@ fn extracts_the_edge_of_a_voxel_field_as_ply_and_json() {
         let n = v["stats"]["points"].as_u64().unwrap();
         assert!(n > 10, "{method}: {v}");
         assert_eq!(
-            v["bounds"][1][0], 1.0,
+            v["bounds"]["max"][0], 1.0,
             "bounds come from the checkpoint's meta"
         );
         assert!(v["seconds_total"].as_f64().unwrap() >= 0.0);

@@ -9,7 +9,7 @@ use crate::frames::Parsed;
 use crate::options::LoadOptions;
 
 pub(crate) mod emap;
-pub(crate) mod nerf;
+pub mod nerf;
 
 /// On-disk scene layout.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]

@@ -4,7 +4,7 @@ use std::path::{Component, Path, PathBuf};
 
 use nalgebra::Matrix4;
 use nef_geometry::{Aabb, Convention, Intrinsics, Pose};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use crate::DataError;
 use crate::frames::{
@@ -22,20 +22,36 @@ const DEFAULT_BOUNDS: (f64, f64) = (-0.1, 1.1);
 const DEFAULT_NEAR: f64 = 2.0;
 const DEFAULT_FAR: f64 = 6.0;
 
-#[derive(Deserialize)]
-struct Transforms {
-    camera_angle_x: Option<f64>,
-    frames: Vec<Frame>,
-    aabb: Option<JsonMatrix>,
-    near: Option<f64>,
-    far: Option<f64>,
+/// `transforms_{train,val}.json` of the NeRF/Blender layout, as this reader takes it and as
+/// nef-synth writes it. Matrices are rows of numbers (`null` reads as NaN).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TransformsFile {
+    /// Horizontal field of view (radians), for frames without `camera_intrinsics`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera_angle_x: Option<f64>,
+    /// The views.
+    pub frames: Vec<TransformsFrame>,
+    /// The scene box `[[min], [max]]` (default `[-0.1, 1.1]^3`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub aabb: Option<JsonMatrix>,
+    /// Near bound along rays (default 2).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub near: Option<f64>,
+    /// Far bound along rays (default 6).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub far: Option<f64>,
 }
 
-#[derive(Deserialize)]
-struct Frame {
-    file_path: String,
-    transform_matrix: JsonMatrix,
-    camera_intrinsics: Option<JsonMatrix>,
+/// One view of a [`TransformsFile`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TransformsFrame {
+    /// The edge map, relative to the scene folder, usually without extension.
+    pub file_path: String,
+    /// Camera-to-world, 4x4, OpenGL convention.
+    pub transform_matrix: JsonMatrix,
+    /// OpenCV K, 3x3.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera_intrinsics: Option<JsonMatrix>,
 }
 
 /// A NeRF-layout folder has `transforms_train.json`.
@@ -49,7 +65,7 @@ pub(crate) fn parse(root: &Path, opts: &LoadOptions) -> Result<Parsed, DataError
         Split::Val => (VAL_JSON, "val"),
     };
     let json_path = root.join(json_name);
-    let t: Transforms = read_json(&json_path)?;
+    let t: TransformsFile = read_json(&json_path)?;
     let results = t
         .frames
         .iter()
@@ -88,9 +104,9 @@ fn frame_spec(
     root: &Path,
     json_path: &Path,
     split_name: &str,
-    t: &Transforms,
+    t: &TransformsFile,
     index: usize,
-    fr: &Frame,
+    fr: &TransformsFrame,
 ) -> Result<FrameSpec, DataError> {
     let m: Matrix4<f64> = to_matrix::<4, 4>(
         &fr.transform_matrix,
