@@ -9,6 +9,7 @@ use nef_pipeline::ReconstructReport;
 use nef_synth::SuiteScene;
 use serde::Serialize;
 
+use crate::calib::Calibration;
 use crate::{SuiteArg, cargo, run as run_cmd};
 
 /// One scene to reconstruct.
@@ -23,6 +24,14 @@ struct Job {
 struct Row {
     job: Job,
     report: ReconstructReport,
+}
+
+/// `results.json`: the machine's calibration before and after, and every scene's report.
+#[derive(Serialize)]
+struct Results<'a> {
+    calibration_before: Calibration,
+    calibration_after: Calibration,
+    scenes: Vec<ResultEntry<'a>>,
 }
 
 /// One entry of `results.json`.
@@ -60,6 +69,8 @@ pub fn run(
         bail!("no scene to evaluate (suite {suite:?}, filter {filter:?})");
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let before = Calibration::measure();
+    eprintln!("xtask eval: {}", before.line());
     let mut rows = Vec::new();
     for (k, job) in jobs.into_iter().enumerate() {
         eprintln!(
@@ -95,9 +106,11 @@ pub fn run(
             .with_context(|| format!("parsing the report of {}", job.name))?;
         rows.push(Row { job, report });
     }
-    let table = table(&rows);
+    let after = Calibration::measure();
+    eprintln!("xtask eval: {}", after.line());
+    let table = table(&rows, &before, &after);
     print!("{table}");
-    let results: Vec<ResultEntry<'_>> = rows
+    let scenes: Vec<ResultEntry<'_>> = rows
         .iter()
         .map(|r| ResultEntry {
             name: &r.job.name,
@@ -106,6 +119,11 @@ pub fn run(
             report: &r.report,
         })
         .collect();
+    let results = Results {
+        calibration_before: before,
+        calibration_after: after,
+        scenes,
+    };
     let path = out.join("results.json");
     std::fs::write(&path, serde_json::to_vec_pretty(&results)?)
         .with_context(|| format!("writing {}", path.display()))?;
@@ -169,7 +187,7 @@ fn abc_jobs(filter: Option<&str>) -> Result<Vec<Job>> {
         .collect())
 }
 
-type Metric = fn(&ReconstructReport) -> Option<f64>;
+type Metric = fn(&ReconstructReport, &Calibration) -> Option<f64>;
 
 fn strict(r: &ReconstructReport) -> Option<&nef_eval::StrictMetrics> {
     r.metrics.as_ref()?.strict.as_ref()
@@ -180,31 +198,45 @@ fn nef(r: &ReconstructReport) -> Option<&nef_eval::NefMetrics> {
 }
 
 /// Columns: name, then these (header, decimals, value).
-const COLUMNS: [(&str, usize, Metric); 16] = [
-    ("Acc", 2, |r| strict(r).map(|m| m.accuracy)),
-    ("Comp", 2, |r| strict(r).map(|m| m.completeness)),
-    ("F@.005", 1, |r| strict(r)?.fscore(0.005)),
-    ("F@.01", 1, |r| strict(r)?.fscore(0.01)),
-    ("F@.02", 1, |r| strict(r)?.fscore(0.02)),
-    ("CD", 4, |r| nef(r).map(|m| m.chamfer)),
-    ("P", 3, |r| nef(r).map(|m| m.precision)),
-    ("R", 3, |r| nef(r).map(|m| m.recall)),
-    ("F", 3, |r| nef(r).map(|m| m.fscore)),
-    ("IoU", 3, |r| nef(r).map(|m| m.iou)),
-    ("curves", 0, |r| Some(r.counts.curves as f64)),
-    ("t_train", 1, |r| Some(r.seconds.train)),
-    ("t_ext", 1, |r| Some(r.seconds.extract)),
-    ("t_fit", 1, |r| Some(r.seconds.fit)),
-    ("t_all", 1, |r| Some(r.seconds.total)),
-    ("points", 0, |r| Some(r.counts.points as f64)),
+const COLUMNS: [(&str, usize, Metric); 18] = [
+    ("Acc", 2, |r, _| strict(r).map(|m| m.accuracy)),
+    ("Comp", 2, |r, _| strict(r).map(|m| m.completeness)),
+    ("F@.005", 1, |r, _| strict(r)?.fscore(0.005)),
+    ("F@.01", 1, |r, _| strict(r)?.fscore(0.01)),
+    ("F@.02", 1, |r, _| strict(r)?.fscore(0.02)),
+    ("CD", 4, |r, _| nef(r).map(|m| m.chamfer)),
+    ("P", 3, |r, _| nef(r).map(|m| m.precision)),
+    ("R", 3, |r, _| nef(r).map(|m| m.recall)),
+    ("F", 3, |r, _| nef(r).map(|m| m.fscore)),
+    ("IoU", 3, |r, _| nef(r).map(|m| m.iou)),
+    ("curves", 0, |r, _| Some(r.counts.curves as f64)),
+    ("t_load", 1, |r, _| Some(r.seconds.load)),
+    ("t_train", 1, |r, _| Some(r.seconds.train)),
+    ("t_ext", 1, |r, _| Some(r.seconds.extract)),
+    ("t_fit", 1, |r, _| Some(r.seconds.fit)),
+    ("t_all", 1, |r, _| Some(r.seconds.total)),
+    ("Msmp/s", 2, |r, _| {
+        let s = r.training.samples_per_second;
+        (s > 0.0).then_some(s / 1e6)
+    }),
+    // A training sample's time in units of one random 4-byte gather's time on this machine.
+    ("g/smp", 1, |r, c| {
+        let s = r.training.samples_per_second;
+        (s > 0.0).then_some(c.gather_m_s * 1e6 / s)
+    }),
 ];
 
-fn table(rows: &[Row]) -> String {
+fn table(rows: &[Row], before: &Calibration, after: &Calibration) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "Strict protocol: accuracy / completeness x1000, F in percent; NEF protocol: CD, P, R, F, IoU at 0.02; times in seconds.\n"
+        "Strict protocol: accuracy / completeness x1000, F in percent; NEF protocol: CD, P, R, F, IoU at 0.02; \
+         times in seconds; Msmp/s: training field samples (forward and backward) per second, millions; \
+         g/smp: one training sample's time in random 4-byte gathers of this machine (lower is better; \
+         a figure that carries across machines when training is bound by memory).\n"
     );
+    let _ = writeln!(s, "Before the runs, {}.\n", before.line());
+    let _ = writeln!(s, "After the runs, {}.\n", after.line());
     let _ = write!(s, "| object | suite |");
     for (h, _, _) in COLUMNS {
         let _ = write!(s, " {h} |");
@@ -223,7 +255,7 @@ fn table(rows: &[Row]) -> String {
         };
         let _ = write!(s, "| {} | {} |", r.job.name, tag);
         for (_, d, value) in COLUMNS {
-            match value(&r.report) {
+            match value(&r.report, before) {
                 Some(x) => {
                     let _ = write!(s, " {x:.d$} |");
                 }
@@ -253,7 +285,10 @@ fn table(rows: &[Row]) -> String {
         }
         let _ = write!(s, "| **{label}** ({}) | |", sel.len());
         for (_, d, value) in COLUMNS {
-            let vals: Vec<f64> = sel.iter().filter_map(|r| value(&r.report)).collect();
+            let vals: Vec<f64> = sel
+                .iter()
+                .filter_map(|r| value(&r.report, before))
+                .collect();
             if vals.is_empty() {
                 let _ = write!(s, " - |");
             } else {

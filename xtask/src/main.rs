@@ -6,6 +6,8 @@ use std::process::Command;
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 
+mod calib;
+mod ci;
 mod eval;
 
 #[derive(Debug, Parser)]
@@ -17,11 +19,22 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Task {
-    /// Format check, clippy with -D warnings, then every test (what CI runs).
+    /// Format check, clippy with -D warnings, then every test (what CI runs), and the
+    /// slowest tests.
     Ci {
         /// Skip the format and lint steps.
         #[arg(long)]
         tests_only: bool,
+        /// How many of the slowest tests to list.
+        #[arg(long, default_value_t = 10)]
+        slowest: usize,
+    },
+    /// Print the calibration line: copy bandwidth, random gathers and multiply-add
+    /// throughput of this machine (about 3 s).
+    Calibrate {
+        /// Print JSON instead.
+        #[arg(long)]
+        json: bool,
     },
     /// Reconstruct the benchmark scenes with the release `nef` and print the results table
     /// (also written to docs/benchmarks.md and OUT/results.json).
@@ -56,7 +69,8 @@ enum Task {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
-    /// Run the criterion benchmarks of every crate (or of one with -p).
+    /// Run the criterion benchmarks of every crate (or of one with -p), with the
+    /// calibration line measured before and after.
     Bench {
         /// Only this package.
         #[arg(short, long)]
@@ -86,7 +100,10 @@ fn run(mut cmd: Command) -> Result<()> {
 
 fn main() -> Result<()> {
     match Cli::parse().task {
-        Task::Ci { tests_only } => {
+        Task::Ci {
+            tests_only,
+            slowest,
+        } => {
             if std::env::var_os("NEF_DATA").is_none() {
                 eprintln!(
                     "xtask: NEF_DATA is not set; tests on the real ABC-NEF data will be skipped"
@@ -107,9 +124,7 @@ fn main() -> Result<()> {
                 ]);
                 run(clippy)?;
             }
-            let mut test = cargo();
-            test.args(["test", "--workspace", "--all-targets"]);
-            run(test)?;
+            ci::run_tests(slowest)?;
             let mut doc = cargo();
             doc.args(["test", "--workspace", "--doc"]);
             run(doc)
@@ -134,14 +149,29 @@ fn main() -> Result<()> {
             }
             run(f)
         }
+        Task::Calibrate { json } => {
+            let c = calib::Calibration::measure();
+            if json {
+                println!("{}", serde_json::to_string_pretty(&c)?);
+            } else {
+                println!("{}", c.line());
+            }
+            Ok(())
+        }
         Task::Bench { package } => {
+            let before = calib::Calibration::measure();
+            eprintln!("xtask: before the benchmarks, {}", before.line());
             let mut b = cargo();
             b.arg("bench");
             match package {
                 Some(p) => b.args(["-p", &p]),
                 None => b.arg("--workspace"),
             };
-            run(b)
+            run(b)?;
+            let after = calib::Calibration::measure();
+            eprintln!("xtask: before the benchmarks, {}", before.line());
+            eprintln!("xtask: after the benchmarks,  {}", after.line());
+            Ok(())
         }
     }
 }

@@ -20,4 +20,4 @@ pub use hashgrid::{HashGridConfig, HashGridField, HashGridTape, TouchedSet};
 pub use layers::Linear;
 pub use mlp::{NefMlp, NefMlpConfig, NefMlpTape};
 pub use spec::{AnyField, FieldKind, FieldSpec, SpecField};
-pub use voxel::{VoxelConfig, VoxelField, VoxelTape};
+pub use voxel::{VoxelConfig, VoxelField, VoxelLayout, VoxelTape};

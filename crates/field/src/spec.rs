@@ -95,7 +95,7 @@ impl FieldSpec {
     }
 
     /// The default settings of `kind` for a scene box `[min, max]` (world frame): the voxel
-    /// grid starts at 64^3 nearly empty (edge logit -3, density 0.047, below the pruning
+    /// grid (bricked) starts at 64^3 nearly empty (edge logit -3, density 0.047, below the pruning
     /// threshold, so cells no ray reinforces are pruned) with gray 0.5; the hash grid spans
     /// the box; the MLP is the paper's.
     pub fn default_for(kind: FieldKind, min: [f32; 3], max: [f32; 3]) -> Self {
@@ -106,6 +106,7 @@ impl FieldSpec {
                 max,
                 init_edge_logit: -3.0,
                 init_gray_logit: 0.0,
+                layout: crate::VoxelLayout::Bricked,
             }),
             FieldKind::Hashgrid => FieldSpec::Hashgrid(HashGridConfig {
                 min,

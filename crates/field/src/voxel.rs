@@ -11,6 +11,25 @@ use serde::{Deserialize, Serialize};
 
 use crate::{Field, FieldError};
 
+/// How a [`VoxelField`]'s parameters are ordered in memory (and in its files).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VoxelLayout {
+    /// All `n^3` edge logits (x fastest), then all gray logits: the order of the files
+    /// written before layouts existed.
+    #[default]
+    Planar,
+    /// Bricks of 8^3 vertices (bricks and vertices in them x fastest), each vertex's edge
+    /// and gray logits side by side. The corners a ray's samples read share cache lines and
+    /// pages, so a training step touches a compact share of the grid, and the optimiser's
+    /// moments of bricks no ray reaches are never paged in. Needs a resolution that is a
+    /// multiple of 8.
+    Bricked,
+}
+
+/// Vertices per brick axis of [`VoxelLayout::Bricked`].
+const BRICK: usize = 8;
+
 /// The configuration of a [`VoxelField`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct VoxelConfig {
@@ -24,6 +43,9 @@ pub struct VoxelConfig {
     pub init_edge_logit: f32,
     /// Initial gray logit of every vertex.
     pub init_gray_logit: f32,
+    /// The memory order of the parameters (files without it are planar).
+    #[serde(default)]
+    pub layout: VoxelLayout,
 }
 
 impl Default for VoxelConfig {
@@ -34,6 +56,7 @@ impl Default for VoxelConfig {
             max: [1.1; 3],
             init_edge_logit: -4.0,
             init_gray_logit: -4.0,
+            layout: VoxelLayout::Planar,
         }
     }
 }
@@ -58,12 +81,19 @@ impl VoxelConfig {
         if !(self.init_edge_logit.is_finite() && self.init_gray_logit.is_finite()) {
             return bad("voxel initial logits must be finite".into());
         }
+        if self.layout == VoxelLayout::Bricked && !self.resolution.is_multiple_of(BRICK) {
+            return bad(format!(
+                "a bricked voxel grid needs a resolution that is a multiple of {BRICK}, not {}",
+                self.resolution
+            ));
+        }
         Ok(())
     }
 }
 
-/// One sample's interpolation record: the base vertex (`u32::MAX` outside the grid), the
-/// fractional offsets in the cell, and the outputs (for the sigmoid derivatives).
+/// One sample's interpolation record: the base vertex (`i | j << 10 | k << 20`, `u32::MAX`
+/// outside the grid), the fractional offsets in the cell, and the outputs (for the sigmoid
+/// derivatives).
 #[derive(Debug, Clone, Copy, Default)]
 struct Sample {
     base: u32,
@@ -86,6 +116,10 @@ pub struct VoxelField {
     params: Vec<f32>,
     /// World-to-grid scale per axis, `(n - 1) / (max - min)`.
     scale: [f32; 3],
+    /// The edge logit of vertex `(i, j, k)` is at `axis[0][i] + axis[1][j] + axis[2][k]`
+    /// (both layouts split that way) and its gray logit `gray` further on.
+    axis: [Vec<u32>; 3],
+    gray: usize,
 }
 
 fn sigmoid(x: f32) -> f32 {
@@ -97,19 +131,77 @@ impl VoxelField {
     pub fn new(config: VoxelConfig) -> Result<Self, FieldError> {
         config.validate()?;
         let n3 = config.resolution.pow(3);
-        let mut params = vec![config.init_edge_logit; 2 * n3];
-        params[n3..].fill(config.init_gray_logit);
-        Ok(Self::from_parts(config, params))
+        let mut f = Self::from_parts(config, vec![config.init_edge_logit; 2 * n3]);
+        match config.layout {
+            VoxelLayout::Planar => f.params[n3..].fill(config.init_gray_logit),
+            VoxelLayout::Bricked => {
+                for pair in f.params.chunks_exact_mut(2) {
+                    pair[1] = config.init_gray_logit;
+                }
+            }
+        }
+        Ok(f)
     }
 
     fn from_parts(config: VoxelConfig, params: Vec<f32>) -> Self {
-        let n = config.resolution as f32;
-        let scale = std::array::from_fn(|a| (n - 1.0) / (config.max[a] - config.min[a]));
+        let n = config.resolution;
+        let scale = std::array::from_fn(|a| (n as f32 - 1.0) / (config.max[a] - config.min[a]));
+        let (axis, gray) = match config.layout {
+            VoxelLayout::Planar => {
+                let s = [1, n, n * n];
+                (
+                    s.map(|s| (0..n).map(|i| (i * s) as u32).collect()),
+                    n * n * n,
+                )
+            }
+            VoxelLayout::Bricked => {
+                // Brick strides (a brick is 2 * 8^3 values), then vertex strides inside it.
+                let nb = n / BRICK;
+                let brick = 2 * BRICK.pow(3);
+                let outer = [brick, brick * nb, brick * nb * nb];
+                let inner = [2, 2 * BRICK, 2 * BRICK * BRICK];
+                let axis = std::array::from_fn(|a| {
+                    (0..n)
+                        .map(|i| ((i / BRICK) * outer[a] + (i % BRICK) * inner[a]) as u32)
+                        .collect()
+                });
+                (axis, 1)
+            }
+        };
         Self {
             config,
             params,
             scale,
+            axis,
+            gray,
         }
+    }
+
+    /// The index of vertex `(i, j, k)`'s edge logit in [`Field::params`] (its gray logit is
+    /// at [`VoxelField::gray_offset`] further on).
+    ///
+    /// # Panics
+    /// If a coordinate is not below the resolution.
+    pub fn edge_index(&self, i: usize, j: usize, k: usize) -> usize {
+        (self.axis[0][i] + self.axis[1][j] + self.axis[2][k]) as usize
+    }
+
+    /// How far a vertex's gray logit is from its edge logit in [`Field::params`].
+    pub fn gray_offset(&self) -> usize {
+        self.gray
+    }
+
+    /// The parameter indices of the 8 corners (edge logits) of the cell at packed `base`.
+    #[inline]
+    fn corners(&self, base: u32) -> [usize; 8] {
+        let (i, j, k) = (
+            (base & 1023) as usize,
+            (base >> 10 & 1023) as usize,
+            (base >> 20) as usize,
+        );
+        let [ax, ay, az] = &self.axis;
+        let (x, y, z) = ([ax[i], ax[i + 1]], [ay[j], ay[j + 1]], [az[k], az[k + 1]]);
+        std::array::from_fn(|c| (x[c & 1] + y[(c >> 1) & 1] + z[c >> 2]) as usize)
     }
 
     /// The configuration.
@@ -128,10 +220,18 @@ impl VoxelField {
         std::array::from_fn(|a| self.config.min[a] + ijk[a] as f32 / self.scale[a])
     }
 
-    /// The edge logits (`n^3`, x fastest), e.g. for an initialisation from back-projection.
-    pub fn edge_logits_mut(&mut self) -> &mut [f32] {
-        let n3 = self.config.resolution.pow(3);
-        &mut self.params[..n3]
+    /// Sets every vertex's edge logit to `f(i, j, k)`, e.g. for an initialisation from
+    /// back-projection.
+    pub fn set_edge_logits(&mut self, mut f: impl FnMut(usize, usize, usize) -> f32) {
+        let n = self.config.resolution;
+        for k in 0..n {
+            for j in 0..n {
+                for i in 0..n {
+                    let idx = self.edge_index(i, j, k);
+                    self.params[idx] = f(i, j, k);
+                }
+            }
+        }
     }
 
     /// The same field resampled on an `resolution^3` grid (trilinear in the logits), for
@@ -143,41 +243,58 @@ impl VoxelField {
         };
         config.validate()?;
         let mut out = Self::new(config)?;
-        let n3 = resolution.pow(3);
-        let (edge, gray) = out.params.split_at_mut(n3);
         let r = resolution;
         use rayon::prelude::*;
-        edge.par_chunks_mut(r * r)
-            .zip(gray.par_chunks_mut(r * r))
-            .enumerate()
-            .for_each(|(k, (e_slab, g_slab))| {
-                for j in 0..r {
-                    for i in 0..r {
-                        let p = out_vertex(&config, i, j, k);
-                        let (le, lg) = self.logits_at(p);
-                        e_slab[j * r + i] = le;
-                        g_slab[j * r + i] = lg;
-                    }
-                }
-            });
+        match config.layout {
+            VoxelLayout::Planar => {
+                let (edge, gray) = out.params.split_at_mut(r * r * r);
+                edge.par_chunks_mut(r * r)
+                    .zip(gray.par_chunks_mut(r * r))
+                    .enumerate()
+                    .for_each(|(k, (e_slab, g_slab))| {
+                        for j in 0..r {
+                            for i in 0..r {
+                                let p = out_vertex(&config, i, j, k);
+                                let (le, lg) = self.logits_at(p);
+                                e_slab[j * r + i] = le;
+                                g_slab[j * r + i] = lg;
+                            }
+                        }
+                    });
+            }
+            VoxelLayout::Bricked => {
+                let nb = r / BRICK;
+                out.params
+                    .par_chunks_mut(2 * BRICK.pow(3))
+                    .enumerate()
+                    .for_each(|(b, brick)| {
+                        let (bi, bj, bk) = (b % nb, b / nb % nb, b / (nb * nb));
+                        for (v, pair) in brick.chunks_exact_mut(2).enumerate() {
+                            let (i, j, k) = (v % BRICK, v / BRICK % BRICK, v / (BRICK * BRICK));
+                            let p =
+                                out_vertex(&config, bi * BRICK + i, bj * BRICK + j, bk * BRICK + k);
+                            let (le, lg) = self.logits_at(p);
+                            pair[0] = le;
+                            pair[1] = lg;
+                        }
+                    });
+            }
+        }
         Ok(out)
     }
 
     /// Interpolated (edge, gray) logits at a position, clamped into the box.
     fn logits_at(&self, p: [f32; 3]) -> (f32, f32) {
-        let n = self.config.resolution;
         let mut s = self.locate_clamped(p);
         if s.base == u32::MAX {
             s.base = 0;
         }
-        let n3 = n * n * n;
-        let corners = corner_offsets(n);
+        let corners = self.corners(s.base);
         let w = corner_weights(s.frac);
         let (mut le, mut lg) = (0.0, 0.0);
         for c in 0..8 {
-            let idx = s.base as usize + corners[c];
-            le += w[c] * self.params[idx];
-            lg += w[c] * self.params[n3 + idx];
+            le += w[c] * self.params[corners[c]];
+            lg += w[c] * self.params[corners[c] + self.gray];
         }
         (le, lg)
     }
@@ -203,7 +320,7 @@ impl VoxelField {
             frac[a] = q[a] - i as f32;
         }
         Sample {
-            base: (base[0] + n * (base[1] + n * base[2])) as u32,
+            base: (base[0] | base[1] << 10 | base[2] << 20) as u32,
             frac,
             edge: 0.0,
             gray: 0.0,
@@ -233,18 +350,14 @@ impl VoxelField {
         if s.base == u32::MAX {
             return;
         }
-        let n = self.config.resolution;
-        let n3 = n * n * n;
-        let corners = corner_offsets(n);
+        let corners = self.corners(s.base);
         let w = corner_weights(s.frac);
-        let base = s.base as usize;
         let mut le = 0.0;
         let mut lg = 0.0;
         for c in 0..8 {
-            let idx = base + corners[c];
-            le += w[c] * self.params[idx];
+            le += w[c] * self.params[corners[c]];
             if want_gray {
-                lg += w[c] * self.params[n3 + idx];
+                lg += w[c] * self.params[corners[c] + self.gray];
             }
         }
         s.edge = sigmoid(le);
@@ -254,17 +367,13 @@ impl VoxelField {
     /// Appends the parameter indices (edge and gray) that the batch recorded in `tape`
     /// touches, duplicates included: the only entries `backward` can make non-zero.
     pub fn touched_indices(&self, tape: &VoxelTape, out: &mut Vec<u32>) {
-        let n = self.config.resolution;
-        let n3 = (n * n * n) as u32;
-        let corners = corner_offsets(n);
         for s in &tape.samples {
             if s.base == u32::MAX {
                 continue;
             }
-            for c in corners {
-                let idx = s.base + c as u32;
-                out.push(idx);
-                out.push(n3 + idx);
+            for idx in self.corners(s.base) {
+                out.push(idx as u32);
+                out.push((idx + self.gray) as u32);
             }
         }
     }
@@ -274,13 +383,6 @@ fn out_vertex(config: &VoxelConfig, i: usize, j: usize, k: usize) -> [f32; 3] {
     let n1 = (config.resolution - 1) as f32;
     let ijk = [i, j, k];
     std::array::from_fn(|a| config.min[a] + (config.max[a] - config.min[a]) * ijk[a] as f32 / n1)
-}
-
-/// Offsets of a cell's 8 corners from its base vertex, bit `a` of the corner index = +1 on
-/// axis `a`.
-#[inline]
-fn corner_offsets(n: usize) -> [usize; 8] {
-    std::array::from_fn(|c| (c & 1) + n * ((c >> 1) & 1) + n * n * ((c >> 2) & 1))
 }
 
 #[inline]
@@ -330,9 +432,6 @@ impl Field for VoxelField {
     }
 
     fn backward(&self, tape: &VoxelTape, d_edge: &[f32], d_gray: &[f32], grad: &mut [f32]) {
-        let n = self.config.resolution;
-        let n3 = n * n * n;
-        let corners = corner_offsets(n);
         for ((s, de), dg) in tape.samples.iter().zip(d_edge).zip(d_gray) {
             if s.base == u32::MAX {
                 continue;
@@ -340,11 +439,10 @@ impl Field for VoxelField {
             let dle = de * s.edge * (1.0 - s.edge);
             let dlg = dg * s.gray * (1.0 - s.gray);
             let w = corner_weights(s.frac);
-            let base = s.base as usize;
+            let corners = self.corners(s.base);
             for c in 0..8 {
-                let idx = base + corners[c];
-                grad[idx] += w[c] * dle;
-                grad[n3 + idx] += w[c] * dlg;
+                grad[corners[c]] += w[c] * dle;
+                grad[corners[c] + self.gray] += w[c] * dlg;
             }
         }
     }
@@ -368,10 +466,15 @@ mod tests {
     use rand::{Rng, SeedableRng};
 
     fn random_field(n: usize, seed: u64) -> VoxelField {
+        random_field_in(n, seed, VoxelLayout::Planar)
+    }
+
+    fn random_field_in(n: usize, seed: u64, layout: VoxelLayout) -> VoxelField {
         let mut f = VoxelField::new(VoxelConfig {
             resolution: n,
             min: [0.0; 3],
             max: [1.0; 3],
+            layout,
             ..Default::default()
         })
         .unwrap();
@@ -456,6 +559,102 @@ mod tests {
     fn passes_the_gradcheck_conformance_suite() {
         use crate::gradcheck::{GradCheckConfig, check_field};
         let mut f = random_field(6, 9);
+        let cfg = GradCheckConfig {
+            bounds: ([-0.05; 3], [1.05; 3]),
+            ..GradCheckConfig::default()
+        };
+        let report = check_field(&mut f, &cfg).unwrap();
+        assert!(report.checked > 0);
+    }
+
+    /// The bricked layout is the planar one reordered: same values everywhere, same
+    /// gradients (permuted), upsampling and checkpoints included.
+    #[test]
+    fn the_bricked_layout_is_a_reordering_of_the_planar_one() {
+        let planar = random_field_in(16, 11, VoxelLayout::Planar);
+        let mut bricked = VoxelField::new(VoxelConfig {
+            layout: VoxelLayout::Bricked,
+            ..planar.config
+        })
+        .unwrap();
+        let n = 16;
+        let n3 = n * n * n;
+        for k in 0..n {
+            for j in 0..n {
+                for i in 0..n {
+                    let (p, b) = (planar.edge_index(i, j, k), bricked.edge_index(i, j, k));
+                    assert_eq!(p, i + n * (j + n * k));
+                    let off = bricked.gray_offset();
+                    bricked.params[b] = planar.params[p];
+                    bricked.params[b + off] = planar.params[p + n3];
+                }
+            }
+        }
+        // Every parameter was written once: the map is a permutation.
+        let mut seen: Vec<usize> = (0..n3)
+            .map(|v| bricked.edge_index(v % n, v / n % n, v / (n * n)))
+            .collect();
+        seen.sort_unstable();
+        seen.dedup();
+        assert_eq!(seen.len(), n3);
+        let mut rng = rand_pcg::Pcg32::seed_from_u64(12);
+        let pos: Vec<[f32; 3]> = (0..300)
+            .map(|_| std::array::from_fn(|_| rng.random_range(-0.05..1.05)))
+            .collect();
+        let dirs = vec![[0.0; 3]; pos.len()];
+        let run = |f: &VoxelField| {
+            let (mut e, mut g, mut t) = (
+                vec![0.0; pos.len()],
+                vec![0.0; pos.len()],
+                VoxelTape::default(),
+            );
+            f.forward(&pos, &dirs, &mut e, &mut g, &mut t);
+            let de: Vec<f32> = (0..pos.len()).map(|i| (i as f32 * 0.37).sin()).collect();
+            let mut grad = vec![0.0; f.num_params()];
+            f.backward(&t, &de, &de, &mut grad);
+            let mut touched = Vec::new();
+            f.touched_indices(&t, &mut touched);
+            (e, g, grad, touched.len())
+        };
+        let (ep, gp, grad_p, tp) = run(&planar);
+        let (eb, gb, grad_b, tb) = run(&bricked);
+        assert_eq!((ep, gp, tp), (eb, gb, tb));
+        for v in 0..n3 {
+            let b = bricked.edge_index(v % n, v / n % n, v / (n * n));
+            assert_eq!(grad_p[v], grad_b[b]);
+            assert_eq!(grad_p[v + n3], grad_b[b + 1]);
+        }
+        let (up, ub) = (
+            planar.upsampled(24).unwrap(),
+            bricked.upsampled(24).unwrap(),
+        );
+        let mut a = vec![0.0; pos.len()];
+        let mut b = vec![0.0; pos.len()];
+        up.edge_density(&pos, &mut a);
+        ub.edge_density(&pos, &mut b);
+        assert_eq!(a, b);
+        let ck = crate::FieldCheckpoint::of(&bricked, crate::CheckpointMeta::default());
+        let Ok(crate::AnyField::Voxel(back)) =
+            crate::AnyField::from_checkpoint(&ck, std::path::Path::new("b.nef"))
+        else {
+            panic!("not a voxel field");
+        };
+        assert_eq!(back.config.layout, VoxelLayout::Bricked);
+        assert_eq!(back.params, bricked.params);
+        // A resolution the bricks do not divide is refused.
+        let e = VoxelField::new(VoxelConfig {
+            resolution: 20,
+            layout: VoxelLayout::Bricked,
+            ..Default::default()
+        })
+        .unwrap_err();
+        assert!(e.to_string().contains("multiple of 8"), "{e}");
+    }
+
+    #[test]
+    fn the_bricked_layout_passes_the_gradcheck_conformance_suite() {
+        use crate::gradcheck::{GradCheckConfig, check_field};
+        let mut f = random_field_in(8, 13, VoxelLayout::Bricked);
         let cfg = GradCheckConfig {
             bounds: ([-0.05; 3], [1.05; 3]),
             ..GradCheckConfig::default()

@@ -310,6 +310,12 @@ pub struct TrainReport {
     pub rays: u64,
     /// Rays per second over the steps.
     pub rays_per_second: f64,
+    /// Field samples evaluated (forward and backward).
+    #[serde(default)]
+    pub samples: u64,
+    /// Field samples per second over the steps.
+    #[serde(default)]
+    pub samples_per_second: f64,
     /// The final `beta`.
     pub beta: f32,
     /// Occupied cells at the end (occupancy sampler).
@@ -346,6 +352,7 @@ impl TrainReport {
             seconds: self.seconds,
             setup_seconds: self.setup_seconds,
             rays_per_second: self.rays_per_second,
+            samples_per_second: self.samples_per_second,
             beta: self.beta,
             occupied_cells: self.occupied_cells,
             final_loss: self.final_loss(),
@@ -368,6 +375,9 @@ pub struct TrainSummary {
     pub setup_seconds: f64,
     /// Rays per second over the steps.
     pub rays_per_second: f64,
+    /// Field samples per second over the steps.
+    #[serde(default)]
+    pub samples_per_second: f64,
     /// The final density scale `beta`.
     pub beta: f32,
     /// Occupied cells at the end (occupancy sampler).

@@ -88,8 +88,22 @@ pub struct OccupancyGrid {
     res: usize,
     min: [f32; 3],
     size: [f32; 3],
+    /// `1 / size`: the samplers locate points by multiplying.
+    inv_size: [f32; 3],
     cells: Vec<bool>,
+    /// The cells as bits (x fastest), an eighth of the bytes: the march reads these.
+    bits: Vec<u64>,
+    /// Per block of `2^COARSE` cells per axis, the largest empty aligned block around it, as
+    /// `e`: 0 when the block holds an occupied cell, else the block of `2^(COARSE + e - 1)`
+    /// cells per axis holding it is empty. Small enough to stay in cache (32 KB at 128^3),
+    /// and a ray crosses empty space a block at a time.
+    skip: Vec<u8>,
 }
+
+/// Level of [`OccupancyGrid`]'s skip map: blocks of `2^COARSE` cells per axis.
+const COARSE: usize = 2;
+/// Levels of empty blocks above the skip map's blocks.
+const MAX_LEVEL: usize = 4;
 
 /// Settings of the back-projection initialisation of an [`OccupancyGrid`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -131,12 +145,50 @@ impl OccupancyGrid {
             e.y as f32 / res as f32,
             e.z as f32 / res as f32,
         ];
-        Self {
+        let mut grid = Self {
             res,
             min,
             size,
+            inv_size: size.map(|s| 1.0 / s),
             cells: vec![true; res * res * res],
+            bits: Vec::new(),
+            skip: Vec::new(),
+        };
+        grid.update_blocks();
+        grid
+    }
+
+    /// Recomputes the empty-block sizes from the cells (after any change of the cells).
+    fn update_blocks(&mut self) {
+        let r = self.res;
+        // occupied[l]: whether any cell of each aligned block of 2^l cells is occupied.
+        let mut occupied: Vec<Vec<bool>> = vec![self.cells.clone()];
+        for l in 1..=COARSE + MAX_LEVEL {
+            let (rl, rp) = (r.div_ceil(1 << l), r.div_ceil(1 << (l - 1)));
+            let prev = &occupied[l - 1];
+            let mut cur = vec![false; rl * rl * rl];
+            for (c, _) in prev.iter().enumerate().filter(|(_, o)| **o) {
+                let (i, j, k) = (c % rp / 2, c / rp % rp / 2, c / (rp * rp) / 2);
+                cur[i + rl * (j + rl * k)] = true;
+            }
+            occupied.push(cur);
         }
+        let rc = r.div_ceil(1 << COARSE);
+        self.skip = (0..rc * rc * rc)
+            .map(|b| {
+                let (i, j, k) = (b % rc, b / rc % rc, b / (rc * rc));
+                let mut e = 0u8;
+                for l in 0..=MAX_LEVEL {
+                    let rl = rc.div_ceil(1 << l);
+                    if occupied[COARSE + l][(i >> l) + rl * ((j >> l) + rl * (k >> l))] {
+                        break;
+                    }
+                    e = l as u8 + 1;
+                }
+                e
+            })
+            .collect();
+        self.bits = self.to_bits();
     }
 
     /// Cells per axis.
@@ -167,6 +219,7 @@ impl OccupancyGrid {
         for (i, c) in self.cells.iter_mut().enumerate() {
             *c = bits[i / 64] >> (i % 64) & 1 == 1;
         }
+        self.update_blocks();
         true
     }
 
@@ -184,17 +237,118 @@ impl OccupancyGrid {
     /// Whether the cell holding `p` is occupied (`false` outside the box).
     #[inline]
     pub fn occupied(&self, p: &[f32; 3]) -> bool {
-        let mut idx = 0usize;
-        let mut stride = 1usize;
-        for (a, &x) in p.iter().enumerate() {
-            let q = (x - self.min[a]) / self.size[a];
-            if !(q >= 0.0 && q < self.res as f32) {
-                return false;
-            }
-            idx += q as usize * stride;
-            stride *= self.res;
+        let q: [f32; 3] = std::array::from_fn(|a| (p[a] - self.min[a]) * self.inv_size[a]);
+        self.cell_at(&q).is_some_and(|c| self.cells[c])
+    }
+
+    /// The cell index of grid-space point `q` (`None` outside; NaN is outside).
+    #[inline]
+    fn cell_at(&self, q: &[f32; 3]) -> Option<usize> {
+        let n = self.res as f32;
+        if !(q[0] >= 0.0 && q[0] < n && q[1] >= 0.0 && q[1] < n && q[2] >= 0.0 && q[2] < n) {
+            return None;
         }
-        self.cells[idx]
+        let (i, j, k) = (q[0] as usize, q[1] as usize, q[2] as usize);
+        Some(i + self.res * (j + self.res * k))
+    }
+
+    /// The distances `t` at `t_start + k step` (`k = 0, 1, ...`, below `t_end`, at most `max`)
+    /// whose points lie in occupied cells, appended to `ts`. Empty blocks are crossed in one
+    /// move, so the cost grows with the length of the ray near occupied cells, not with its
+    /// full length.
+    pub(crate) fn march(
+        &self,
+        ray: &RaySegment,
+        t_start: f32,
+        t_end: f32,
+        step: f32,
+        max: usize,
+        ts: &mut Vec<f32>,
+    ) -> usize {
+        let oq: [f32; 3] =
+            std::array::from_fn(|a| (ray.origin[a] - self.min[a]) * self.inv_size[a]);
+        let dq: [f32; 3] = std::array::from_fn(|a| ray.dir[a] * self.inv_size[a]);
+        let inv_dq = dq.map(|d| 1.0 / d);
+        if !(t_start.is_finite() && t_end.is_finite() && step > 0.0) {
+            return 0;
+        }
+        let inv_step = 1.0 / step;
+        let (res, n) = (self.res, self.res as f32);
+        let rc = res.div_ceil(1 << COARSE);
+        let at = |k: u32| t_start + k as f32 * step;
+        // The occupied cell holding point q, when inside the grid.
+        let cell = |q: &[f32; 3]| -> Option<(usize, [usize; 3])> {
+            if !(q[0] >= 0.0 && q[0] < n && q[1] >= 0.0 && q[1] < n && q[2] >= 0.0 && q[2] < n) {
+                return None;
+            }
+            let ijk = [q[0] as usize, q[1] as usize, q[2] as usize];
+            Some((ijk[0] + res * (ijk[1] + res * ijk[2]), ijk))
+        };
+        // Where the ray leaves the aligned block of `size` cells per axis holding q.
+        let exit = |q: &[f32; 3], size: usize| {
+            let mut t_exit = f32::INFINITY;
+            for a in 0..3 {
+                let b = q[a] as usize / size;
+                let wall = if dq[a] > 0.0 {
+                    ((b + 1) * size) as f32
+                } else if dq[a] < 0.0 {
+                    (b * size) as f32
+                } else {
+                    continue;
+                };
+                t_exit = t_exit.min((wall - oq[a]) * inv_dq[a]);
+            }
+            t_exit
+        };
+        let (mut k, mut kept) = (0u32, 0usize);
+        while kept < max {
+            let t = at(k);
+            if t.is_nan() || t >= t_end {
+                break;
+            }
+            let q: [f32; 3] = std::array::from_fn(|a| oq[a] + t * dq[a]);
+            let Some((c, [i, j, l])) = cell(&q) else {
+                k += 1;
+                continue;
+            };
+            let e = self.skip[(i >> COARSE) + rc * ((j >> COARSE) + rc * (l >> COARSE))];
+            if e > 0 {
+                // Leave the empty block. The last sample before the wall (ceil - 1, written
+                // without a libm call) is tested again, for rounding: none is ever skipped.
+                let v = (exit(&q, 1 << (COARSE + e as usize - 1)) - t_start) * inv_step;
+                let next = if v >= (k + 2) as f32 && v < u32::MAX as f32 {
+                    let m = v as u32;
+                    if m as f32 == v { m - 1 } else { m }
+                } else {
+                    k + 1
+                };
+                k = next.max(k + 1);
+                continue;
+            }
+            // An occupied block: test every sample up to its exit on its own cell. These
+            // tests do not depend on each other, so they overlap in the pipeline.
+            let t_stop = exit(&q, 1 << COARSE).min(t_end);
+            if self.bits[c / 64] >> (c % 64) & 1 == 1 {
+                ts.push(t);
+                kept += 1;
+            }
+            k += 1;
+            while kept < max {
+                let t = at(k);
+                if t.is_nan() || t >= t_stop {
+                    break;
+                }
+                let q: [f32; 3] = std::array::from_fn(|a| oq[a] + t * dq[a]);
+                if let Some((c, _)) = cell(&q)
+                    && self.bits[c / 64] >> (c % 64) & 1 == 1
+                {
+                    ts.push(t);
+                    kept += 1;
+                }
+                k += 1;
+            }
+        }
+        kept
     }
 
     /// The back-projection initialisation: a cell can only hold an edge if its centre
@@ -215,6 +369,7 @@ impl OccupancyGrid {
             })
             .collect();
         grid.cells = cells;
+        grid.update_blocks();
         grid
     }
 
@@ -247,6 +402,7 @@ impl OccupancyGrid {
             )
             .collect();
         self.cells = keep;
+        self.update_blocks();
     }
 
     /// Projects every occupied cell into a `width x height` image of `camera` and marks the
@@ -323,16 +479,15 @@ impl Sampler for OccupancySampler {
             return;
         }
         let u = rng.map_or(0.5, |r| r.random::<f32>());
-        let mut t = ray.t0 + u * self.step;
-        let mut kept = 0;
-        while t < ray.t1 && kept < self.max_samples {
-            if self.grid.occupied(&ray.at(t)) {
-                ts.push(t);
-                deltas.push(self.step);
-                kept += 1;
-            }
-            t += self.step;
-        }
+        let kept = self.grid.march(
+            ray,
+            ray.t0 + u * self.step,
+            ray.t1,
+            self.step,
+            self.max_samples,
+            ts,
+        );
+        deltas.extend(std::iter::repeat_n(self.step, kept));
     }
 }
 
@@ -382,4 +537,75 @@ fn edge_views(scene: &Scene, masks: &[Vec<bool>], p: &Point3<f64>) -> (usize, us
         hit += usize::from(on_edge);
     });
     (seen, hit)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nef_geometry::Point3;
+    use rand::SeedableRng;
+
+    /// The block-skipping march gives exactly the samples of testing every step.
+    #[test]
+    fn marching_by_blocks_keeps_every_occupied_sample() {
+        let bounds = Aabb {
+            min: Point3::new(-0.1, -0.2, 0.0),
+            max: Point3::new(1.1, 0.9, 1.3),
+        };
+        let mut rng = Pcg32::seed_from_u64(7);
+        for trial in 0..20 {
+            let mut grid = OccupancyGrid::full(&bounds, 37);
+            // A few occupied blobs, the rest empty.
+            let density = [0.0, 0.002, 0.02, 0.3][trial % 4];
+            for c in &mut grid.cells {
+                *c = rng.random::<f32>() < density;
+            }
+            grid.update_blocks();
+            for _ in 0..200 {
+                let o: [f32; 3] = std::array::from_fn(|_| rng.random_range(-1.0..2.0));
+                let target: [f32; 3] = std::array::from_fn(|_| rng.random_range(0.0..1.0));
+                let mut d: [f32; 3] = std::array::from_fn(|a| target[a] - o[a]);
+                if trial == 3 {
+                    d[1] = 0.0; // axis-parallel in y
+                }
+                let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                let ray = RaySegment {
+                    origin: o,
+                    dir: d.map(|x| x / len),
+                    t0: 0.0,
+                    t1: 4.0,
+                };
+                let (t0, step) = (rng.random_range(0.0..0.01), 0.004);
+                let mut fast = Vec::new();
+                let kept = grid.march(&ray, t0, ray.t1, step, 10_000, &mut fast);
+                let oq: [f32; 3] =
+                    std::array::from_fn(|a| (ray.origin[a] - grid.min[a]) * grid.inv_size[a]);
+                let dq: [f32; 3] = std::array::from_fn(|a| ray.dir[a] * grid.inv_size[a]);
+                let mut slow = Vec::new();
+                for k in 0.. {
+                    let t = t0 + k as f32 * step;
+                    if t >= ray.t1 {
+                        break;
+                    }
+                    let q = std::array::from_fn(|a| oq[a] + t * dq[a]);
+                    if grid.cell_at(&q).is_some_and(|c| grid.cells[c]) {
+                        slow.push(t);
+                    }
+                }
+                assert_eq!(kept, fast.len());
+                assert_eq!(fast, slow, "trial {trial}");
+            }
+        }
+        // The sample cap keeps the nearest.
+        let grid = OccupancyGrid::full(&bounds, 16);
+        let ray = RaySegment {
+            origin: [0.5, 0.5, -1.0],
+            dir: [0.0, 0.0, 1.0],
+            t0: 1.0,
+            t1: 2.3,
+        };
+        let mut ts = Vec::new();
+        assert_eq!(grid.march(&ray, 1.0, 2.3, 0.01, 5, &mut ts), 5);
+        assert!((ts[4] - 1.04).abs() < 1e-6);
+    }
 }

@@ -36,6 +36,9 @@ pub struct StateHeader {
     pub step: u64,
     /// Rays trained on.
     pub total_rays: u64,
+    /// Field samples evaluated (forward and backward).
+    #[serde(default)]
+    pub total_samples: u64,
     /// Upsampling points passed.
     pub next_upsample: usize,
     /// Work chunks per step (kept, so a resumed run splits batches the same way).

@@ -461,6 +461,8 @@ pub fn train<F: Trainable>(
         setup_seconds,
         rays: t.total_rays,
         rays_per_second: t.total_rays as f64 / train_secs.max(1e-9),
+        samples: t.total_samples,
+        samples_per_second: t.total_samples as f64 / train_secs.max(1e-9),
         beta: t.beta[0],
         occupied_cells: occupancy.as_ref().map(OccupancyGrid::count),
         curve: t.curve,
@@ -510,6 +512,7 @@ struct Trainer<'a, T> {
     next_upsample: usize,
     step: u64,
     total_rays: u64,
+    total_samples: u64,
     /// Training seconds of the run this one resumed.
     seconds_before: f64,
     /// What a resumed run must share with this one.
@@ -569,6 +572,7 @@ impl<'a, T: Default + Send> Trainer<'a, T> {
             next_upsample: 0,
             step: 0,
             total_rays: 0,
+            total_samples: 0,
             seconds_before: 0.0,
             fingerprint,
         })
@@ -622,6 +626,7 @@ impl<'a, T: Default + Send> Trainer<'a, T> {
         self.next_upsample = h.next_upsample;
         self.step = h.step;
         self.total_rays = h.total_rays;
+        self.total_samples = h.total_samples;
         self.seconds_before = h.seconds;
         Ok(())
     }
@@ -638,6 +643,7 @@ impl<'a, T: Default + Send> Trainer<'a, T> {
             fingerprint: self.fingerprint.clone(),
             step: self.step,
             total_rays: self.total_rays,
+            total_samples: self.total_samples,
             next_upsample: self.next_upsample,
             chunks: self.chunks.len(),
             beta: self.beta[0],
@@ -768,6 +774,7 @@ impl<'a, T: Default + Send> Trainer<'a, T> {
         }
         self.step += 1;
         self.total_rays += n_rays as u64;
+        self.total_samples += samples as u64;
         Ok(StepStats {
             total,
             parts,

@@ -17,16 +17,14 @@ fn voxel_checkpoint(dir: &Path, peak: f32, bounds: Option<Aabb>) -> PathBuf {
         ..VoxelConfig::default()
     })
     .unwrap();
-    let n = f.resolution();
-    let pos: Vec<[f32; 3]> = (0..n * n * n)
-        .map(|v| f.vertex_position(v % n, (v / n) % n, v / (n * n)))
-        .collect();
-    for (l, p) in f.edge_logits_mut().iter_mut().zip(&pos) {
+    let g = f.clone();
+    f.set_edge_logits(|i, j, k| {
+        let p = g.vertex_position(i, j, k);
         let x = p[0].clamp(0.2, 0.8);
         let d2 = (p[0] - x).powi(2) + (p[1] - 0.5).powi(2) + (p[2] - 0.5).powi(2);
         let e = (peak * (-d2 / (2.0 * 0.04 * 0.04)).exp()).clamp(1e-4, 1.0 - 1e-4);
-        *l = (e / (1.0 - e)).ln();
-    }
+        (e / (1.0 - e)).ln()
+    });
     let path = dir.join("field.nef");
     let meta = CheckpointMeta {
         bounds,
