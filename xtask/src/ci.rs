@@ -165,7 +165,8 @@ pub fn run_tests(slowest: usize) -> Result<()> {
                     }
                 }
                 "ignored" => ignored += 1,
-                "failed" | "timeout" => {
+                // "timeout" only says a test has run for over 60 s; it goes on.
+                "failed" => {
                     println!("---- {} {} ----", b.label, e.name);
                     println!("{}", e.stdout.unwrap_or_default());
                     failed.push(format!("{} {}", b.label, e.name));

@@ -159,48 +159,35 @@ fn bad_inputs_give_clear_errors() {
         &["eval", "--scene", s, "--curves", &path("missing.json")],
         &["missing.json"],
     );
-    // Malformed JSON.
-    std::fs::write(path("bad.json"), "{\"curves\": [ {\"kind\": \"line\", ").unwrap();
-    expect_error(
-        &["eval", "--scene", s, "--curves", &path("bad.json")],
-        &["bad.json"],
-    );
-    // Empty curve file.
-    std::fs::write(path("empty.json"), "{\"curves\": []}").unwrap();
-    expect_error(
-        &["eval", "--scene", s, "--curves", &path("empty.json")],
-        &["empty.json"],
-    );
-    // Wrong number of control points in a NEF record.
-    std::fs::write(
-        path("rec.json"),
-        "{\"curves_ctl_pts\": [[[1,2,3],[4,5,6],[7,8,9]]]}",
-    )
-    .unwrap();
-    expect_error(
-        &["eval", "--scene", s, "--curves", &path("rec.json")],
-        &["rec.json"],
-    );
-    // Malformed PLY.
-    std::fs::write(
-        path("bad.ply"),
-        "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\n",
-    )
-    .unwrap();
-    expect_error(
-        &["eval", "--scene", s, "--points", &path("bad.ply")],
-        &["bad.ply"],
-    );
-    // NaN in a PLY.
-    std::fs::write(
-        path("nan.ply"),
-        "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\nnan 0 0\n",
-    )
-    .unwrap();
-    expect_error(
-        &["eval", "--scene", s, "--points", &path("nan.ply")],
-        &["nan.ply"],
-    );
+    // Bad prediction files: (file, contents, flag); each error names the file.
+    let bad_files = [
+        (
+            "bad.json",
+            "{\"curves\": [ {\"kind\": \"line\", ",
+            "--curves",
+        ),
+        ("empty.json", "{\"curves\": []}", "--curves"),
+        // Wrong number of control points in a NEF record.
+        (
+            "rec.json",
+            "{\"curves_ctl_pts\": [[[1,2,3],[4,5,6],[7,8,9]]]}",
+            "--curves",
+        ),
+        (
+            "bad.ply",
+            "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\n",
+            "--points",
+        ),
+        (
+            "nan.ply",
+            "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\nnan 0 0\n",
+            "--points",
+        ),
+    ];
+    for (name, text, flag) in bad_files {
+        std::fs::write(path(name), text).unwrap();
+        expect_error(&["eval", "--scene", s, flag, &path(name)], &[name]);
+    }
     // GT id absent from stats.json.
     expect_error(
         &[

@@ -7,6 +7,19 @@ use std::path::{Path, PathBuf};
 use nef_field::{CheckpointMeta, FieldCheckpoint, VoxelConfig, VoxelField};
 use nef_geometry::Aabb;
 
+/// `nef extract --field FIELD -o OUT` with more arguments.
+fn extract(field: &Path, out: &Path, more: &[&str]) -> std::process::Output {
+    let mut args = vec![
+        "extract",
+        "--field",
+        field.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(more);
+    nef(&args)
+}
+
 /// A 33^3 voxel field over the unit cube whose density is a Gaussian tube (sigma 0.04)
 /// around the segment (0.2, 0.5, 0.5) -> (0.8, 0.5, 0.5); `peak` scales it (0 = empty).
 fn voxel_checkpoint(dir: &Path, peak: f32, bounds: Option<Aabb>) -> PathBuf {
@@ -49,18 +62,11 @@ fn extracts_the_edge_of_a_voxel_field_as_ply_and_json() {
     let ckpt = voxel_checkpoint(d.path(), 1.0, Some(Aabb::cube(0.0, 1.0).unwrap()));
     for method in ["threshold", "sobel", "canny", "log"] {
         let out = d.path().join(format!("{method}.ply"));
-        let o = nef(&[
-            "extract",
-            "--field",
-            ckpt.to_str().unwrap(),
-            "-o",
-            out.to_str().unwrap(),
-            "--method",
-            method,
-            "--resolution",
-            "48",
-            "--json",
-        ]);
+        let o = extract(
+            &ckpt,
+            &out,
+            &["--method", method, "--resolution", "48", "--json"],
+        );
         assert!(o.status.success(), "{method}: {}", stderr(&o));
         let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
         let n = v["stats"]["points"].as_u64().unwrap();
@@ -80,18 +86,17 @@ fn extracts_the_edge_of_a_voxel_field_as_ply_and_json() {
     }
     // The text summary.
     let out = d.path().join("t.ply");
-    let o = nef(&[
-        "extract",
-        "--field",
-        ckpt.to_str().unwrap(),
-        "-o",
-        out.to_str().unwrap(),
-        "--resolution",
-        "32",
-        "--no-refine",
-        "--bounds",
-        "0,0,0,1,1,1",
-    ]);
+    let o = extract(
+        &ckpt,
+        &out,
+        &[
+            "--resolution",
+            "32",
+            "--no-refine",
+            "--bounds",
+            "0,0,0,1,1,1",
+        ],
+    );
     assert!(o.status.success(), "{}", stderr(&o));
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(text.contains("points (threshold, 32x32x32 grid"), "{text}");
@@ -102,15 +107,7 @@ fn an_empty_field_is_an_error_and_writes_nothing() {
     let d = tempfile::tempdir().unwrap();
     let ckpt = voxel_checkpoint(d.path(), 0.0, None);
     let out = d.path().join("p.ply");
-    let o = nef(&[
-        "extract",
-        "--field",
-        ckpt.to_str().unwrap(),
-        "-o",
-        out.to_str().unwrap(),
-        "--resolution",
-        "16",
-    ]);
+    let o = extract(&ckpt, &out, &["--resolution", "16"]);
     assert!(!o.status.success());
     let e = stderr(&o);
     assert!(
