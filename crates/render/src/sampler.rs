@@ -188,7 +188,11 @@ impl OccupancyGrid {
                 e
             })
             .collect();
-        self.bits = self.to_bits();
+        let mut bits = vec![0u64; self.cells.len().div_ceil(64)];
+        for (i, _) in self.cells.iter().enumerate().filter(|(_, c)| **c) {
+            bits[i / 64] |= 1 << (i % 64);
+        }
+        self.bits = bits;
     }
 
     /// Cells per axis.
@@ -201,16 +205,13 @@ impl OccupancyGrid {
         self.cells.iter().filter(|&&c| c).count()
     }
 
-    /// The cells as bits (x fastest), for saving the training state.
-    pub(crate) fn to_bits(&self) -> Vec<u64> {
-        let mut bits = vec![0u64; self.cells.len().div_ceil(64)];
-        for (i, _) in self.cells.iter().enumerate().filter(|(_, c)| **c) {
-            bits[i / 64] |= 1 << (i % 64);
-        }
-        bits
+    /// The cells as bits (x fastest), kept with the cells; also what the training state
+    /// saves.
+    pub(crate) fn bits(&self) -> &[u64] {
+        &self.bits
     }
 
-    /// Sets the cells from [`OccupancyGrid::to_bits`]; `false` (and no change) when the
+    /// Sets the cells from [`OccupancyGrid::bits`]; `false` (and no change) when the
     /// length does not fit the grid.
     pub(crate) fn set_bits(&mut self, bits: &[u64]) -> bool {
         if bits.len() != self.cells.len().div_ceil(64) {

@@ -654,8 +654,8 @@ impl<'a, T: Default + Send> Trainer<'a, T> {
             curve: self.curve.clone(),
             arrays: Vec::new(),
         };
-        let bits = self.sampler.grid().map(OccupancyGrid::to_bits);
-        save_state(path, &header, field.params(), m, v, bits.as_deref())
+        let bits = self.sampler.grid().map(OccupancyGrid::bits);
+        save_state(path, &header, field.params(), m, v, bits)
     }
 
     /// Training progress in \[0, 1\] after `self.step` steps and `secs` seconds.
