@@ -43,7 +43,8 @@ pub struct RunArgs {
     /// state (written every few seconds); a fresh run when there is none.
     #[arg(long)]
     pub resume: bool,
-    /// Seconds between two saves of the training state (what --resume continues from).
+    /// Least seconds between two saves of the training state (what --resume continues
+    /// from); longer when a save takes over a twentieth of it (a large grid's state).
     #[arg(long, value_name = "SECONDS", default_value_t = nef_render::DEFAULT_STATE_EVERY_SECONDS)]
     pub state_every: f64,
 }

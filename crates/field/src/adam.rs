@@ -115,33 +115,79 @@ impl Adam {
     }
 }
 
-/// Parameters per mask word (one bit each) in [`Adam::step_masked`].
+/// Parameters per mask word (one bit each) of a [`TouchMask`].
 pub const MASK_BITS: usize = 64;
 
-/// Words of a mask over `n` parameters for [`Adam::step_masked`].
+/// Words of a mask over `n` parameters.
 pub fn mask_words(n: usize) -> usize {
     n.div_ceil(MASK_BITS)
 }
 
-/// Sets the mask bit of each index (duplicates are fine).
-pub fn mark(mask: &mut [u64], indices: &[u32]) {
-    for &i in indices {
-        let i = i as usize;
-        mask[i / MASK_BITS] |= 1 << (i % MASK_BITS);
+/// Mask words per parallel work unit of the masked walks.
+const WORDS: usize = 256;
+/// Parameters per parallel work unit of the masked walks.
+const SPAN: usize = WORDS * MASK_BITS;
+
+/// The set of parameters a batch touched, as one bit per parameter plus one flag per span
+/// of [`WORDS`] words: the masked walks skip untouched spans without reading their words,
+/// so a step over a large grid costs what the batch touched, not the grid's size.
+#[derive(Debug, Clone, Default)]
+pub struct TouchMask {
+    words: Vec<u64>,
+    spans: Vec<bool>,
+}
+
+impl TouchMask {
+    /// An empty mask over `n` parameters.
+    pub fn new(n: usize) -> Self {
+        let words = mask_words(n);
+        Self {
+            words: vec![0; words],
+            spans: vec![false; words.div_ceil(WORDS)],
+        }
+    }
+
+    /// Sets the bit of each index (duplicates and any order are fine).
+    ///
+    /// # Panics
+    /// If an index lies past the mask (a programming error, not user input).
+    pub fn mark(&mut self, indices: &[u32]) {
+        for &i in indices {
+            let i = i as usize;
+            self.words[i / MASK_BITS] |= 1 << (i % MASK_BITS);
+            self.spans[i / SPAN] = true;
+        }
+    }
+
+    /// Whether parameter `i` is in the set.
+    pub fn contains(&self, i: usize) -> bool {
+        self.words
+            .get(i / MASK_BITS)
+            .is_some_and(|w| w >> (i % MASK_BITS) & 1 == 1)
+    }
+
+    /// Whether no bit is set.
+    pub fn is_empty(&self) -> bool {
+        !self.spans.iter().any(|&s| s)
+    }
+
+    /// Number of parameters the mask covers (rounded up to whole words).
+    fn capacity(&self) -> usize {
+        self.words.len() * MASK_BITS
     }
 }
 
 impl Adam {
-    /// The lazy step of [`Adam::step_sparse`] over the parameters whose bit is set in `mask`
-    /// (bit `i % 64` of word `i / 64`), which also zeroes those entries of `grad`. It walks
-    /// the parameters in order and in parallel, so it stays fast when the set is large and
-    /// scattered over a big grid (a random-order index list misses the cache on every entry).
+    /// The lazy step of [`Adam::step_sparse`] over the parameters in `mask`, which also
+    /// zeroes those entries of `grad` and clears `mask`. It walks the touched spans in
+    /// parameter order and in parallel, so it stays fast when the set is large and scattered
+    /// over a big grid (a random-order index list misses the cache on every entry).
     ///
     /// # Panics
-    /// If `mask` has fewer than [`mask_words`]`(params.len())` words, or `grad` is shorter
-    /// than `params` (programming errors, not user input).
-    pub fn step_masked(&mut self, params: &mut [f32], grad: &mut [f32], mask: &[u64]) {
-        assert!(mask.len() >= mask_words(params.len()) && grad.len() >= params.len());
+    /// If `mask` covers fewer parameters than `params`, or `grad` is shorter than `params`
+    /// (programming errors, not user input).
+    pub fn step_masked(&mut self, params: &mut [f32], grad: &mut [f32], mask: &mut TouchMask) {
+        assert!(mask.capacity() >= params.len() && grad.len() >= params.len());
         let step = self.next_step();
         let AdamConfig {
             beta1, beta2, eps, ..
@@ -151,8 +197,14 @@ impl Adam {
             .par_chunks_mut(SPAN)
             .zip(grad[..n].par_chunks_mut(SPAN))
             .zip(self.m.par_chunks_mut(SPAN).zip(self.v.par_chunks_mut(SPAN)))
-            .zip(mask.par_chunks(WORDS))
-            .for_each(|(((p, g), (m, v)), words)| {
+            .zip(
+                mask.words
+                    .par_chunks_mut(WORDS)
+                    .zip(mask.spans.par_iter_mut()),
+            )
+            .filter(|(_, (_, span))| **span)
+            .for_each(|(((p, g), (m, v)), (words, span))| {
+                *span = false;
                 for_each_set_bit(words, p.len(), |i| {
                     let gi = std::mem::take(&mut g[i]);
                     let mi = beta1 * m[i] + (1.0 - beta1) * gi;
@@ -161,14 +213,10 @@ impl Adam {
                     v[i] = vi;
                     p[i] -= step * mi / (vi.sqrt() + eps);
                 });
+                words.fill(0);
             });
     }
 }
-
-/// Mask words per parallel work unit of the masked walks.
-const WORDS: usize = 256;
-/// Parameters per parallel work unit of the masked walks.
-const SPAN: usize = WORDS * MASK_BITS;
 
 /// Calls `f(i)` for every set bit `i < len` of `words`, in increasing order.
 #[inline]
@@ -187,24 +235,38 @@ fn for_each_set_bit(words: &[u64], len: usize, mut f: impl FnMut(usize)) {
 }
 
 /// Adds `src` into `dst` where `src_mask` is set, zeroing those entries of `src`, and moves
-/// `src_mask` into `dst_mask` (OR, then clear): merges one worker's sparse gradient into
-/// another's, in parameter order and in parallel.
+/// `src_mask` into `dst_mask` (union, then clear): merges one worker's sparse gradient into
+/// another's, in parameter order and in parallel, over the spans `src` touched.
 ///
 /// # Panics
-/// If `dst` and `src` differ in length or a mask has fewer than [`mask_words`] words for
-/// them (programming errors, not user input).
-pub fn merge_masked(dst: &mut [f32], dst_mask: &mut [u64], src: &mut [f32], src_mask: &mut [u64]) {
+/// If `dst` and `src` differ in length or a mask covers fewer parameters than they have
+/// (programming errors, not user input).
+pub fn merge_masked(
+    dst: &mut [f32],
+    dst_mask: &mut TouchMask,
+    src: &mut [f32],
+    src_mask: &mut TouchMask,
+) {
     let n = dst.len();
-    assert!(src.len() == n && dst_mask.len() >= mask_words(n) && src_mask.len() >= mask_words(n));
+    assert!(src.len() == n && dst_mask.capacity() >= n && src_mask.capacity() >= n);
     dst.par_chunks_mut(SPAN)
         .zip(src.par_chunks_mut(SPAN))
-        .zip(dst_mask.par_chunks_mut(WORDS))
-        .zip(src_mask.par_chunks_mut(WORDS))
-        .for_each(|(((a, b), ma), mb)| {
+        .zip(dst_mask.words.par_chunks_mut(WORDS))
+        .zip(src_mask.words.par_chunks_mut(WORDS))
+        .zip(
+            dst_mask
+                .spans
+                .par_iter_mut()
+                .zip(src_mask.spans.par_iter_mut()),
+        )
+        .filter(|(_, (_, from))| **from)
+        .for_each(|((((a, b), ma), mb), (to, from))| {
             for_each_set_bit(mb, b.len(), |i| a[i] += std::mem::take(&mut b[i]));
             for (x, y) in ma.iter_mut().zip(mb.iter_mut()) {
                 *x |= std::mem::take(y);
             }
+            *to = true;
+            *from = false;
         });
 }
 
@@ -258,18 +320,22 @@ mod tests {
         };
         let (mut a, mut b) = (init.clone(), init);
         let (mut oa, mut ob) = (Adam::new(n, cfg), Adam::new(n, cfg));
-        let mut mask = vec![0u64; mask_words(n)];
         // Duplicates and any order are fine.
         let mut shuffled: Vec<u32> = idx.iter().rev().copied().collect();
         shuffled.extend_from_slice(&idx[..100]);
-        mark(&mut mask, &shuffled);
         for _ in 0..3 {
+            let mut mask = TouchMask::new(n);
+            mask.mark(&shuffled);
             oa.step_sparse(&mut a, &grad, &idx);
             let mut g = grad.clone();
-            ob.step_masked(&mut b, &mut g, &mask);
+            ob.step_masked(&mut b, &mut g, &mut mask);
             assert!(
                 g.iter().all(|&x| x == 0.0),
                 "the masked step zeroes its gradients"
+            );
+            assert!(
+                mask.is_empty() && !mask.contains(idx[0] as usize),
+                "and clears the mask"
             );
         }
         assert_eq!(a, b);
@@ -284,19 +350,18 @@ mod tests {
         for &i in &idx {
             src[i as usize] = 0.5;
         }
-        let (mut dm, mut sm) = (vec![0u64; mask_words(n)], vec![0u64; mask_words(n)]);
-        mark(&mut dm, &[1, 2]);
-        mark(&mut sm, &idx);
+        let (mut dm, mut sm) = (TouchMask::new(n), TouchMask::new(n));
+        dm.mark(&[1, 2]);
+        sm.mark(&idx);
         let want: Vec<f32> = (0..n)
             .map(|i| (i % 3) as f32 + if i % 11 == 5 { 0.5 } else { 0.0 })
             .collect();
         merge_masked(&mut dst, &mut dm, &mut src, &mut sm);
         assert_eq!(dst, want);
-        assert!(src.iter().all(|&x| x == 0.0) && sm.iter().all(|&w| w == 0));
-        let mut both = vec![0u64; mask_words(n)];
-        mark(&mut both, &[1, 2]);
-        mark(&mut both, &idx);
-        assert_eq!(dm, both);
+        assert!(src.iter().all(|&x| x == 0.0) && sm.is_empty());
+        for i in 0..n {
+            assert_eq!(dm.contains(i), i == 1 || i == 2 || i % 11 == 5, "{i}");
+        }
     }
 
     #[test]

@@ -12,7 +12,7 @@ mod mlp;
 mod spec;
 mod voxel;
 
-pub use adam::{Adam, AdamConfig, MASK_BITS, mark, mask_words, merge_masked};
+pub use adam::{Adam, AdamConfig, MASK_BITS, TouchMask, mask_words, merge_masked};
 pub use encoding::FrequencyEncoding;
 pub use error::FieldError;
 pub use field::{CHECKPOINT_VERSION, CheckpointMeta, EdgeDensity, Field, FieldCheckpoint};

@@ -109,7 +109,9 @@ pub struct TrainConfig {
     /// Where the resumable training state goes (`None`: never written).
     #[serde(default)]
     pub state_path: Option<PathBuf>,
-    /// Seconds between two writes of the training state (it is also written at the end).
+    /// Least seconds between two writes of the training state (it is also written at the
+    /// end). When one write takes longer than a twentieth of this, the next waits twenty
+    /// times that write, so saving never costs more than 5 % of training.
     #[serde(default = "default_state_every")]
     pub state_every_seconds: f64,
     /// Start from the state at `state_path` when there is one.

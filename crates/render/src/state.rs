@@ -200,14 +200,24 @@ impl TrainState {
 }
 
 /// Run-length codes the bits of `values` (see the module docs), a slab at a time so that
-/// the copy of the bits stays small (runs simply restart at slab borders).
+/// the copy of the bits stays small (runs simply restart at slab borders). Slabs are coded
+/// in parallel, a few at a time, and written in order: the bytes do not depend on it.
 fn encode_f32s(values: &[f32], w: &mut dyn std::io::Write) -> std::io::Result<()> {
-    let mut buf = Vec::new();
-    for slab in values.chunks(1 << 20) {
-        let bits: Vec<u32> = slab.iter().map(|x| x.to_bits()).collect();
-        buf.clear();
-        encode_words(&bits, &mut buf);
-        w.write_all(&buf)?;
+    use rayon::prelude::*;
+    const SLAB: usize = 1 << 20;
+    for group in values.chunks(SLAB * 8) {
+        let coded: Vec<Vec<u8>> = group
+            .par_chunks(SLAB)
+            .map(|slab| {
+                let bits: Vec<u32> = slab.iter().map(|x| x.to_bits()).collect();
+                let mut buf = Vec::new();
+                encode_words(&bits, &mut buf);
+                buf
+            })
+            .collect();
+        for buf in &coded {
+            w.write_all(buf)?;
+        }
     }
     Ok(())
 }
@@ -217,6 +227,7 @@ fn encode_words(values: &[u32], out: &mut Vec<u8>) {
     let max = (RUN_BIT - 1) as usize;
     let flush = |from: usize, to: usize, out: &mut Vec<u8>| {
         for chunk in values[from..to].chunks(max) {
+            out.reserve(4 * (chunk.len() + 1));
             out.extend_from_slice(&(chunk.len() as u32).to_le_bytes());
             for v in chunk {
                 out.extend_from_slice(&v.to_le_bytes());
@@ -227,6 +238,13 @@ fn encode_words(values: &[u32], out: &mut Vec<u8>) {
     while i < values.len() {
         let v = values[i];
         let mut j = i + 1;
+        // Long runs (empty space) a block at a time; the same runs as one at a time.
+        while j + RUN_BLOCK <= values.len()
+            && j - i + RUN_BLOCK <= max
+            && values[j..j + RUN_BLOCK] == [v; RUN_BLOCK]
+        {
+            j += RUN_BLOCK;
+        }
         while j < values.len() && values[j] == v && j - i < max {
             j += 1;
         }
@@ -240,6 +258,9 @@ fn encode_words(values: &[u32], out: &mut Vec<u8>) {
     }
     flush(lit_start, values.len(), out);
 }
+
+/// Words compared at once while scanning a run.
+const RUN_BLOCK: usize = 16;
 
 /// Decodes `n` values coded by [`encode_words`].
 fn decode_runs(words: &mut impl Iterator<Item = u32>, n: usize) -> Result<Vec<u32>, String> {
@@ -278,6 +299,57 @@ pub(crate) fn fingerprint(bytes: &[u8]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The coder one value at a time, as it was first written: the block scan must give
+    /// the same bytes.
+    fn encode_reference(values: &[u32]) -> Vec<u8> {
+        let mut out = Vec::new();
+        let (mut lit_start, mut i) = (0, 0);
+        let lit = |from: usize, to: usize, out: &mut Vec<u8>| {
+            if to > from {
+                out.extend_from_slice(&((to - from) as u32).to_le_bytes());
+                values[from..to]
+                    .iter()
+                    .for_each(|v| out.extend_from_slice(&v.to_le_bytes()));
+            }
+        };
+        while i < values.len() {
+            let mut j = i + 1;
+            while j < values.len() && values[j] == values[i] {
+                j += 1;
+            }
+            if j - i >= MIN_RUN {
+                lit(lit_start, i, &mut out);
+                out.extend_from_slice(&(RUN_BIT | (j - i) as u32).to_le_bytes());
+                out.extend_from_slice(&values[i].to_le_bytes());
+                lit_start = j;
+            }
+            i = j;
+        }
+        lit(lit_start, values.len(), &mut out);
+        out
+    }
+
+    #[test]
+    fn block_scan_codes_the_same_bytes() {
+        let mut rng = 0x2545_f491_4f6c_dd1du64;
+        let mut v = Vec::new();
+        for _ in 0..400 {
+            rng = rng.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+            let len = (rng >> 33) as usize % 70;
+            let value = (rng >> 20) as u32 % 4;
+            if rng >> 63 == 1 {
+                v.extend(std::iter::repeat_n(value, len));
+            } else {
+                v.extend((0..len as u32).map(|k| value + k % 3));
+            }
+        }
+        for n in [0, 1, 7, 8, 16, 17, 33, v.len()] {
+            let mut bytes = Vec::new();
+            encode_words(&v[..n], &mut bytes);
+            assert_eq!(bytes, encode_reference(&v[..n]), "first {n} values");
+        }
+    }
 
     #[test]
     fn runs_round_trip() {

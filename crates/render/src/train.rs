@@ -8,7 +8,7 @@ use std::time::Instant;
 use nef_data::Scene;
 use nef_field::{
     Adam, AdamConfig, AnyField, FieldCheckpoint, FieldError, FieldSpec, HashGridField, NefMlp,
-    SpecField, VoxelField, mark, mask_words, merge_masked,
+    SpecField, TouchMask, VoxelField, merge_masked,
 };
 use rand::SeedableRng;
 use rand_pcg::Pcg32;
@@ -260,7 +260,7 @@ struct Chunk<T> {
     grad: Vec<f32>,
     touched: Vec<u32>,
     /// Bit set of `touched` (see [`Adam::step_masked`]).
-    mask: Vec<u64>,
+    mask: TouchMask,
     sparse: bool,
     neg_samples: usize,
     d_beta: f64,
@@ -271,7 +271,7 @@ impl<T: Default> Chunk<T> {
     fn new(n_params: usize) -> Self {
         Self {
             grad: vec![0.0; n_params],
-            mask: vec![0; mask_words(n_params)],
+            mask: TouchMask::new(n_params),
             ..Self::default()
         }
     }
@@ -396,8 +396,12 @@ fn forward_backward<F: nef_field::Field>(
     c.touched.clear();
     field.touched(&c.tape, &mut c.touched);
     c.sparse = !c.touched.is_empty();
-    mark(&mut c.mask, &c.touched);
+    c.mask.mark(&c.touched);
 }
+
+/// The training state is written at most once per this many times the last write took
+/// (saving costs at most a twentieth of training).
+const STATE_COST_FACTOR: f64 = 20.0;
 
 /// Trains `field` on `scene`'s views. `progress` is called after every step.
 ///
@@ -423,7 +427,7 @@ pub fn train<F: Trainable>(
     let setup_seconds = start.elapsed().as_secs_f64();
     let clock = Instant::now();
     let before = t.seconds_before;
-    let mut last_state = 0.0;
+    let (mut last_state, mut state_cost) = (0.0, 0.0);
     loop {
         let frac = t.progress_at(before + clock.elapsed().as_secs_f64());
         if frac >= 1.0 {
@@ -442,8 +446,16 @@ pub fn train<F: Trainable>(
             rays_per_second: t.total_rays as f64 / secs.max(1e-9),
         });
         t.checkpoint_if_due(field, scene)?;
-        if secs - last_state >= config.state_every_seconds {
+        // A large grid's state takes a while to write: the interval grows so that saving
+        // stays a small share of training.
+        if secs - last_state
+            >= config
+                .state_every_seconds
+                .max(STATE_COST_FACTOR * state_cost)
+        {
+            let t0 = Instant::now();
             t.save_state(field, secs)?;
+            state_cost = t0.elapsed().as_secs_f64();
             last_state = secs;
         }
     }
@@ -681,7 +693,7 @@ impl<'a, T: Default + Send> Trainer<'a, T> {
                 self.adam = Adam::new(field.num_params(), self.adam_cfg);
                 for c in &mut self.chunks {
                     c.grad = vec![0.0; field.num_params()];
-                    c.mask = vec![0; mask_words(field.num_params())];
+                    c.mask = TouchMask::new(field.num_params());
                 }
             }
             self.next_upsample += 1;
@@ -796,8 +808,7 @@ impl<'a, T: Default + Send> Trainer<'a, T> {
                 merge_masked(&mut g0.grad, &mut g0.mask, &mut c.grad, &mut c.mask);
             }
             self.adam
-                .step_masked(field.params_mut(), &mut g0.grad, &g0.mask);
-            g0.mask.fill(0);
+                .step_masked(field.params_mut(), &mut g0.grad, &mut g0.mask);
         } else {
             for c in rest.iter_mut() {
                 g0.grad
