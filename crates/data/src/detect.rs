@@ -167,15 +167,33 @@ fn sobel_steps(
     response: impl Fn(f32) -> f32 + Sync,
 ) {
     raw.par_chunks_mut(w).enumerate().for_each(|(j, row)| {
+        let inner_row = j >= 1 && j + 1 < h;
         let j = j as isize;
         for (i, out) in row.iter_mut().enumerate() {
-            let i = i as isize;
-            let v = |di: isize, dj: isize| at(plane, w, h, i + di, j + dj);
+            // Away from the border the clamped lookup is a plain index (same values).
+            let v = |di: isize, dj: isize| {
+                if inner_row && i >= 1 && i + 1 < w {
+                    plane[((j + dj) as usize) * w + (i as isize + di) as usize]
+                } else {
+                    at(plane, w, h, i as isize + di, j + dj)
+                }
+            };
             let gx = v(1, -1) + 2.0 * v(1, 0) + v(1, 1) - v(-1, -1) - 2.0 * v(-1, 0) - v(-1, 1);
             let gy = v(-1, 1) + 2.0 * v(0, 1) + v(1, 1) - v(-1, -1) - 2.0 * v(0, -1) - v(1, -1);
             *out = out.max(response(0.25 * gx.hypot(gy)));
         }
     });
+}
+
+/// The step excess of `f(-3), f(-1), f(1), f(3)` (see [`StepMeasure::Excess`]): only
+/// slopes of the step's own sign count against it, since a ramp (or a staircase) goes on in
+/// that direction while a thin line or strip turns back.
+#[inline]
+fn step_excess(m3: f32, m1: f32, p1: f32, p3: f32) -> f32 {
+    let s = p1 - m1;
+    let l = (m1 - m3) * s.signum();
+    let r = (p3 - p1) * s.signum();
+    s.abs() - l.max(r).max(0.0)
 }
 
 /// `raw = max(raw, response(step excess))` along x and along y ([`StepMeasure::Excess`]).
@@ -190,20 +208,25 @@ fn excess_steps(
     let across_y = blur121(plane, w, h, true);
     let across_x = blur121(plane, w, h, false);
     raw.par_chunks_mut(w).enumerate().for_each(|(j, row)| {
-        let j = j as isize;
+        let inner_row = j >= 3 && j + 3 < h;
+        let ji = j as isize;
+        let xs = &across_y[j * w..(j + 1) * w];
         for (i, out) in row.iter_mut().enumerate() {
-            let i = i as isize;
-            let x = |d: isize| at(&across_y, w, h, i + d, j);
-            let y = |d: isize| at(&across_x, w, h, i, j + d);
-            // Only slopes of the step's own sign count against it: a ramp (or a staircase)
-            // goes on in that direction, while a thin line or strip turns back.
-            let excess = |f: &dyn Fn(isize) -> f32| {
-                let s = f(1) - f(-1);
-                let l = (f(-1) - f(-3)) * s.signum();
-                let r = (f(3) - f(1)) * s.signum();
-                s.abs() - l.max(r).max(0.0)
+            let ii = i as isize;
+            let ex = if i >= 3 && i + 3 < w {
+                step_excess(xs[i - 3], xs[i - 1], xs[i + 1], xs[i + 3])
+            } else {
+                let x = |d: isize| at(&across_y, w, h, ii + d, ji);
+                step_excess(x(-3), x(-1), x(1), x(3))
             };
-            *out = out.max(response(excess(&x))).max(response(excess(&y)));
+            let ey = if inner_row {
+                let y = |d: usize| across_x[d * w + i];
+                step_excess(y(j - 3), y(j - 1), y(j + 1), y(j + 3))
+            } else {
+                let y = |d: isize| at(&across_x, w, h, ii, ji + d);
+                step_excess(y(-3), y(-1), y(1), y(3))
+            };
+            *out = out.max(response(ex)).max(response(ey));
         }
     });
 }
@@ -225,15 +248,17 @@ fn finish_response(raw: &[f32], w: usize, h: usize, gain: f32) -> Vec<f32> {
 fn blur121(plane: &[f32], w: usize, h: usize, vertical: bool) -> Vec<f32> {
     let mut out = vec![0.0f32; w * h];
     out.par_chunks_mut(w).enumerate().for_each(|(j, row)| {
-        let j = j as isize;
+        // Clamped borders: the row above the first is the first, and so on.
+        let up = &plane[j.saturating_sub(1) * w..][..w];
+        let mid = &plane[j * w..][..w];
+        let down = &plane[(j + 1).min(h - 1) * w..][..w];
         for (i, o) in row.iter_mut().enumerate() {
-            let i = i as isize;
             let (a, b) = if vertical {
-                (at(plane, w, h, i, j - 1), at(plane, w, h, i, j + 1))
+                (up[i], down[i])
             } else {
-                (at(plane, w, h, i - 1, j), at(plane, w, h, i + 1, j))
+                (mid[i.saturating_sub(1)], mid[(i + 1).min(w - 1)])
             };
-            *o = 0.25 * (a + b) + 0.5 * at(plane, w, h, i, j);
+            *o = 0.25 * (a + b) + 0.5 * mid[i];
         }
     });
     out
@@ -248,6 +273,67 @@ pub(crate) fn smoothstep(lo: f32, hi: f32, v: f32) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The steps computed with a clamped lookup everywhere, as first written: the fast
+    /// interior paths must give the same bits.
+    fn excess_reference(plane: &[f32], w: usize, h: usize) -> Vec<f32> {
+        let blur = |p: &[f32], vertical: bool| -> Vec<f32> {
+            let mut out = vec![0.0f32; w * h];
+            for j in 0..h as isize {
+                for i in 0..w as isize {
+                    let (a, b) = if vertical {
+                        (at(p, w, h, i, j - 1), at(p, w, h, i, j + 1))
+                    } else {
+                        (at(p, w, h, i - 1, j), at(p, w, h, i + 1, j))
+                    };
+                    out[j as usize * w + i as usize] = 0.25 * (a + b) + 0.5 * at(p, w, h, i, j);
+                }
+            }
+            out
+        };
+        let (ay, ax) = (blur(plane, true), blur(plane, false));
+        let mut raw = vec![0.0f32; w * h];
+        for j in 0..h as isize {
+            for i in 0..w as isize {
+                let x = |d: isize| at(&ay, w, h, i + d, j);
+                let y = |d: isize| at(&ax, w, h, i, j + d);
+                let o = &mut raw[j as usize * w + i as usize];
+                *o = o
+                    .max(step_excess(x(-3), x(-1), x(1), x(3)))
+                    .max(step_excess(y(-3), y(-1), y(1), y(3)));
+            }
+        }
+        raw
+    }
+
+    #[test]
+    fn fast_paths_match_the_clamped_lookups() {
+        for (w, h) in [(1, 1), (2, 5), (7, 3), (9, 8), (23, 17)] {
+            let plane: Vec<f32> = (0..w * h)
+                .map(|k| ((k * 7919 + 13) % 101) as f32 / 100.0)
+                .collect();
+            let mut raw = vec![0.0f32; w * h];
+            excess_steps(&plane, w, h, &mut raw, |g| g);
+            assert_eq!(raw, excess_reference(&plane, w, h), "{w} x {h}");
+            let mut sobel = vec![0.0f32; w * h];
+            sobel_steps(&plane, w, h, &mut sobel, |g| g);
+            for j in 0..h as isize {
+                for i in 0..w as isize {
+                    let v = |di: isize, dj: isize| at(&plane, w, h, i + di, j + dj);
+                    let gx =
+                        v(1, -1) + 2.0 * v(1, 0) + v(1, 1) - v(-1, -1) - 2.0 * v(-1, 0) - v(-1, 1);
+                    let gy =
+                        v(-1, 1) + 2.0 * v(0, 1) + v(1, 1) - v(-1, -1) - 2.0 * v(0, -1) - v(1, -1);
+                    let want = 0.0f32.max(0.25 * gx.hypot(gy));
+                    assert_eq!(
+                        sobel[j as usize * w + i as usize],
+                        want,
+                        "{w} x {h} at {i},{j}"
+                    );
+                }
+            }
+        }
+    }
 
     /// A `w x w` opaque image: left half grey `a`, right half grey `b`.
     fn step_image(w: u32, a: f32, b: f32) -> RgbImage {

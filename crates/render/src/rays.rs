@@ -5,6 +5,7 @@ use nef_data::Scene;
 use nef_geometry::Camera;
 use rand::Rng;
 use rand_pcg::Pcg32;
+use rayon::prelude::*;
 
 use crate::RenderError;
 use crate::model::EDGE_THRESHOLD;
@@ -43,18 +44,29 @@ impl RayPool {
                 detail: "the scene has no views".into(),
             });
         }
-        let mut edge = Vec::new();
-        let mut background = Vec::new();
-        for (v, view) in scene.views.iter().enumerate() {
-            let foot = occupancy.map(|g| g.footprint(&view.camera));
-            for (p, &t) in view.edge.data.iter().enumerate() {
-                let key = (v as u64) << 32 | p as u64;
-                if t > EDGE_THRESHOLD {
-                    edge.push(key);
-                } else if foot.as_ref().is_none_or(|f| f[p]) {
-                    background.push(key);
+        // Views in parallel, concatenated in view order.
+        let per_view: Vec<(Vec<u64>, Vec<u64>)> = scene
+            .views
+            .par_iter()
+            .enumerate()
+            .map(|(v, view)| {
+                let (mut edge, mut background) = (Vec::new(), Vec::new());
+                let foot = occupancy.map(|g| g.footprint(&view.camera));
+                for (p, &t) in view.edge.data.iter().enumerate() {
+                    let key = (v as u64) << 32 | p as u64;
+                    if t > EDGE_THRESHOLD {
+                        edge.push(key);
+                    } else if foot.as_ref().is_none_or(|f| f[p]) {
+                        background.push(key);
+                    }
                 }
-            }
+                (edge, background)
+            })
+            .collect();
+        let (mut edge, mut background) = (Vec::new(), Vec::new());
+        for (e, b) in per_view {
+            edge.extend(e);
+            background.extend(b);
         }
         if edge.is_empty() {
             return Err(RenderError::BadScene {
@@ -100,17 +112,24 @@ impl RayPool {
 
     /// Draws `n` rays, a share `edge_fraction` of them from edge pixels.
     pub fn draw(&self, n: usize, edge_fraction: f32, rng: &mut Pcg32, out: &mut Vec<TrainRay>) {
+        // The pixels in the random stream's order, then their rays in parallel (a camera
+        // ray and a box test each): the same rays as one at a time.
+        let keys: Vec<u64> = (0..n)
+            .map(|_| {
+                let from_edge = self.background.is_empty() || rng.random::<f32>() < edge_fraction;
+                let list = if from_edge {
+                    &self.edge
+                } else {
+                    &self.background
+                };
+                list[rng.random_range(0..list.len())]
+            })
+            .collect();
         out.clear();
-        for _ in 0..n {
-            let from_edge = self.background.is_empty() || rng.random::<f32>() < edge_fraction;
-            let list = if from_edge {
-                &self.edge
-            } else {
-                &self.background
-            };
-            let key = list[rng.random_range(0..list.len())];
-            out.push(self.ray(key));
-        }
+        keys.par_iter()
+            .with_min_len(256)
+            .map(|&key| self.ray(key))
+            .collect_into_vec(out);
     }
 }
 
