@@ -15,14 +15,28 @@ pub struct OutputLock {
 }
 
 impl OutputLock {
-    /// Locks `out`, or fails at once when another process holds it.
+    /// Locks `out`, or fails at once when another process holds it. Missing parent
+    /// folders of `out` are created (`-o runs/today/nut` on a fresh machine).
     ///
     /// # Errors
     /// An [`IoError`] naming `out` when another run holds the lock, or when the lock file
-    /// cannot be created (the parent folder is missing or read-only).
+    /// cannot be created (a parent folder cannot be created, or is read-only).
     pub fn acquire(out: impl AsRef<Path>) -> Result<Self, IoError> {
         let out = out.as_ref();
         let path = beside(out, "lock");
+        if let Some(parent) = path.parent()
+            && !parent.is_dir()
+        {
+            std::fs::create_dir_all(parent).map_err(|e| {
+                IoError::new(
+                    out,
+                    std::io::Error::new(
+                        e.kind(),
+                        format!("cannot create the folder {}: {e}", parent.display()),
+                    ),
+                )
+            })?;
+        }
         let file = OpenOptions::new()
             .create(true)
             .truncate(false)
@@ -88,7 +102,13 @@ mod tests {
         assert!(a.path().ends_with(".out.lock"));
         drop(a);
         OutputLock::acquire(&out).unwrap();
-        let e = OutputLock::acquire(d.path().join("no/such/out")).unwrap_err();
-        assert!(e.to_string().contains("lock file"), "{e}");
+        // Missing parents are made (a fresh clone has no `out/` for `nef demo`)...
+        let deep = d.path().join("no/such/out");
+        let l = OutputLock::acquire(&deep).unwrap();
+        assert!(l.path().is_file() && d.path().join("no/such").is_dir());
+        // ...unless one of them is a file.
+        std::fs::write(d.path().join("file"), "x").unwrap();
+        let e = OutputLock::acquire(d.path().join("file/out")).unwrap_err();
+        assert!(e.to_string().contains("cannot create the folder"), "{e}");
     }
 }

@@ -171,7 +171,8 @@ fn a_stopped_run_resumes_to_the_same_curves() {
     cfg.train.state_every_seconds = 0.2;
     cfg.evaluate = false;
     cfg.previews = 0;
-    let whole = d.path().join("whole");
+    // Into folders that do not exist yet, as `nef demo`'s `out/demo` on a fresh clone.
+    let whole = d.path().join("runs/new/whole");
     let a = reconstruct(&scene_dir, &whole, &cfg, &mut |_| {}).unwrap();
     assert!(!a.resumed);
     let out = d.path().join("out");
