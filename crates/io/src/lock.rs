@@ -28,12 +28,10 @@ impl OutputLock {
             && !parent.is_dir()
         {
             std::fs::create_dir_all(parent).map_err(|e| {
-                IoError::new(
+                explained(
                     out,
-                    std::io::Error::new(
-                        e.kind(),
-                        format!("cannot create the folder {}: {e}", parent.display()),
-                    ),
+                    &e,
+                    format!("cannot create the folder {}", parent.display()),
                 )
             })?;
         }
@@ -43,12 +41,10 @@ impl OutputLock {
             .write(true)
             .open(&path)
             .map_err(|e| {
-                IoError::new(
+                explained(
                     out,
-                    std::io::Error::new(
-                        e.kind(),
-                        format!("cannot create the lock file {}: {e}", path.display()),
-                    ),
+                    &e,
+                    format!("cannot create the lock file {}", path.display()),
                 )
             })?;
         match file.try_lock() {
@@ -72,6 +68,11 @@ impl OutputLock {
     pub fn path(&self) -> &Path {
         &self.path
     }
+}
+
+/// An [`IoError`] naming `out`, of `e`'s kind, that says `what` failed and why.
+fn explained(out: &Path, e: &std::io::Error, what: String) -> IoError {
+    IoError::new(out, std::io::Error::new(e.kind(), format!("{what}: {e}")))
 }
 
 /// `.NAME.what` beside `out`.

@@ -261,7 +261,6 @@ struct Chunk<T> {
     touched: Vec<u32>,
     /// Bit set of `touched` (see [`Adam::step_masked`]).
     mask: TouchMask,
-    sparse: bool,
     neg_samples: usize,
     d_beta: f64,
     losses: [f64; 3],
@@ -395,7 +394,6 @@ fn forward_backward<F: nef_field::Field>(
     field.backward(&c.tape, &c.d_edge, &c.d_gray, &mut c.grad);
     c.touched.clear();
     field.touched(&c.tape, &mut c.touched);
-    c.sparse = !c.touched.is_empty();
     c.mask.mark(&c.touched);
 }
 
@@ -799,7 +797,7 @@ impl<'a, T: Default + Send> Trainer<'a, T> {
     fn merge_and_step<F: Trainable<Tape = T>>(&mut self, field: &mut F) {
         let (first, rest) = self.chunks.split_at_mut(1);
         let g0 = &mut first[0];
-        let sparse = g0.sparse || rest.iter().any(|c| c.sparse);
+        let sparse = !g0.mask.is_empty() || rest.iter().any(|c| !c.mask.is_empty());
         if sparse {
             // Touched sets as bit masks, walked in parameter order and in parallel: the
             // grids are far larger than the cache, so scattered index lists would miss it
