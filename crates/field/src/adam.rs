@@ -159,6 +159,19 @@ impl TouchMask {
         }
     }
 
+    /// Sets the bits of parameters `start .. start + len` (one grid cell's channels).
+    ///
+    /// # Panics
+    /// If the run ends past the mask (a programming error, not user input).
+    #[inline]
+    pub fn mark_run(&mut self, start: usize, len: usize) {
+        for i in start..start + len {
+            self.words[i / MASK_BITS] |= 1 << (i % MASK_BITS);
+        }
+        self.spans[start / SPAN] = true;
+        self.spans[(start + len.max(1) - 1) / SPAN] = true;
+    }
+
     /// Whether parameter `i` is in the set.
     pub fn contains(&self, i: usize) -> bool {
         self.words

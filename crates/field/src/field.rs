@@ -134,91 +134,105 @@ impl FieldCheckpoint {
             path: path.to_path_buf(),
             detail: e.to_string(),
         })?;
-        nef_io::write_atomic(path, |w| {
-            w.write_all(MAGIC)?;
-            w.write_all(&(header.len() as u64).to_le_bytes())?;
-            w.write_all(&header)?;
-            let mut buf = Vec::with_capacity(self.params.len() * 4);
-            for p in &self.params {
-                buf.extend_from_slice(&p.to_le_bytes());
-            }
-            w.write_all(&buf)
-        })?;
-        Ok(())
+        save_container(path, &header, &self.params)
     }
 
     /// Reads a checkpoint, checking its structure and that every parameter is finite.
     pub fn load(path: impl AsRef<Path>) -> Result<Self, FieldError> {
-        let path = path.as_ref();
-        let io = |source| FieldError::Io {
-            path: path.to_path_buf(),
-            source,
-        };
-        let bad = |detail: String| FieldError::BadCheckpoint {
-            path: path.to_path_buf(),
-            detail,
-        };
-        let mut f = std::fs::File::open(path).map_err(io)?;
-        let mut magic = [0u8; 8];
-        f.read_exact(&mut magic)
-            .map_err(|_| bad("file too short to be a field checkpoint".into()))?;
-        if &magic != MAGIC {
-            return Err(bad("not a nef field checkpoint (wrong magic bytes)".into()));
-        }
-        let mut len = [0u8; 8];
-        f.read_exact(&mut len)
-            .map_err(|_| bad("truncated header length".into()))?;
-        let len = u64::from_le_bytes(len);
-        let size = f.metadata().map_err(io)?.len();
-        if len > 1 << 26 || len > size.saturating_sub(16) {
-            return Err(bad(format!(
-                "header length {len} is implausible for a file of {size} bytes"
-            )));
-        }
-        let mut header = vec![0u8; len as usize];
-        f.read_exact(&mut header)
-            .map_err(|_| bad("truncated header".into()))?;
-        let header: Header =
-            serde_json::from_slice(&header).map_err(|e| bad(format!("header: {e}")))?;
-        if header.version > CHECKPOINT_VERSION {
-            return Err(bad(format!(
-                "header version {} is newer than this build reads ({CHECKPOINT_VERSION})",
-                header.version
-            )));
-        }
-        let want = header
-            .num_params
-            .checked_mul(4)
-            .ok_or_else(|| bad(format!("{} parameters is implausible", header.num_params)))?;
-        let body_len = size.saturating_sub(16 + len);
-        if body_len != want as u64 {
-            return Err(bad(format!(
-                "expected {} parameters ({want} bytes), found {body_len} bytes",
-                header.num_params
-            )));
-        }
-        let mut body = Vec::with_capacity(want);
-        f.read_to_end(&mut body).map_err(io)?;
-        if body.len() != want {
-            return Err(bad(format!(
-                "expected {} parameters ({want} bytes), found {} bytes",
-                header.num_params,
-                body.len()
-            )));
-        }
-        let params: Vec<f32> = body
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect();
-        if let Some(i) = params.iter().position(|p| !p.is_finite()) {
-            return Err(bad(format!("parameter {i} is not finite")));
-        }
+        let (header, params) = load_container(path.as_ref(), |h: &Header| {
+            (h.version, CHECKPOINT_VERSION, h.num_params)
+        })?;
         Ok(Self {
             spec: header.spec,
             meta: header.meta,
             params,
         })
     }
+}
+
+/// Writes the checkpoint container atomically: [`MAGIC`], the header's length and bytes,
+/// then the parameters as little-endian `f32`.
+pub(crate) fn save_container(path: &Path, header: &[u8], params: &[f32]) -> Result<(), FieldError> {
+    nef_io::write_atomic(path, |w| {
+        w.write_all(MAGIC)?;
+        w.write_all(&(header.len() as u64).to_le_bytes())?;
+        w.write_all(header)?;
+        let mut buf = Vec::with_capacity(params.len() * 4);
+        for p in params {
+            buf.extend_from_slice(&p.to_le_bytes());
+        }
+        w.write_all(&buf)
+    })?;
+    Ok(())
+}
+
+/// Reads a checkpoint container whose JSON header is an `H`; `sizes` gives the header's
+/// version, the newest version this build reads and the parameter count it announces.
+/// Checks the structure and that every parameter is finite.
+pub(crate) fn load_container<H: serde::de::DeserializeOwned>(
+    path: &Path,
+    sizes: impl Fn(&H) -> (u32, u32, usize),
+) -> Result<(H, Vec<f32>), FieldError> {
+    let io = |source| FieldError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let bad = |detail: String| FieldError::BadCheckpoint {
+        path: path.to_path_buf(),
+        detail,
+    };
+    let mut f = std::fs::File::open(path).map_err(io)?;
+    let mut magic = [0u8; 8];
+    f.read_exact(&mut magic)
+        .map_err(|_| bad("file too short to be a field checkpoint".into()))?;
+    if &magic != MAGIC {
+        return Err(bad("not a nef field checkpoint (wrong magic bytes)".into()));
+    }
+    let mut len = [0u8; 8];
+    f.read_exact(&mut len)
+        .map_err(|_| bad("truncated header length".into()))?;
+    let len = u64::from_le_bytes(len);
+    let size = f.metadata().map_err(io)?.len();
+    if len > 1 << 26 || len > size.saturating_sub(16) {
+        return Err(bad(format!(
+            "header length {len} is implausible for a file of {size} bytes"
+        )));
+    }
+    let mut header = vec![0u8; len as usize];
+    f.read_exact(&mut header)
+        .map_err(|_| bad("truncated header".into()))?;
+    let header: H = serde_json::from_slice(&header).map_err(|e| bad(format!("header: {e}")))?;
+    let (version, newest, num_params) = sizes(&header);
+    if version > newest {
+        return Err(bad(format!(
+            "header version {version} is newer than this build reads ({newest})"
+        )));
+    }
+    let want = num_params
+        .checked_mul(4)
+        .ok_or_else(|| bad(format!("{num_params} parameters is implausible")))?;
+    let body_len = size.saturating_sub(16 + len);
+    if body_len != want as u64 {
+        return Err(bad(format!(
+            "expected {num_params} parameters ({want} bytes), found {body_len} bytes"
+        )));
+    }
+    let mut body = Vec::with_capacity(want);
+    f.read_to_end(&mut body).map_err(io)?;
+    if body.len() != want {
+        return Err(bad(format!(
+            "expected {num_params} parameters ({want} bytes), found {} bytes",
+            body.len()
+        )));
+    }
+    let params: Vec<f32> = body
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect();
+    if let Some(i) = params.iter().position(|p| !p.is_finite()) {
+        return Err(bad(format!("parameter {i} is not finite")));
+    }
+    Ok((header, params))
 }
 
 /// The object-safe part of a field: edge density at positions. Every [`Field`] is one; point

@@ -9,6 +9,7 @@ pub mod gradcheck;
 mod hashgrid;
 pub mod layers;
 mod mlp;
+mod radiance;
 mod spec;
 mod voxel;
 
@@ -19,5 +20,10 @@ pub use field::{CHECKPOINT_VERSION, CheckpointMeta, EdgeDensity, Field, FieldChe
 pub use hashgrid::{HashGridConfig, HashGridField, HashGridTape, TouchedSet};
 pub use layers::Linear;
 pub use mlp::{NefMlp, NefMlpConfig, NefMlpTape};
+pub use radiance::{
+    RADIANCE_CHANNELS, RADIANCE_CHECKPOINT_VERSION, RadianceCheckpoint, RadianceField,
+    RadianceGrad, RadianceGrid, RadianceGridConfig, RadianceGridTape, RadianceSample, RadianceTape,
+    inverse_softplus,
+};
 pub use spec::{AnyField, FieldKind, FieldSpec, SpecField};
 pub use voxel::{VoxelConfig, VoxelField, VoxelLayout, VoxelTape};
