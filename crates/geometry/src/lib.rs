@@ -4,6 +4,7 @@
 mod camera;
 mod error;
 mod intrinsics;
+mod ndc;
 mod pose;
 mod ray;
 mod sampling;
@@ -11,6 +12,7 @@ mod sampling;
 pub use camera::Camera;
 pub use error::GeometryError;
 pub use intrinsics::Intrinsics;
+pub use ndc::ForwardFacingFrame;
 pub use pose::{Convention, Pose, RIGID_TOLERANCE};
 pub use ray::{Aabb, Ray};
 pub use sampling::{fibonacci_cameras, fibonacci_sphere};
