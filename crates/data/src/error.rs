@@ -194,6 +194,35 @@ pub enum DataError {
         /// What was wrong.
         detail: String,
     },
+    /// A `.npy` array (a file, or a member of an `.npz` archive) is malformed or of a kind
+    /// the reader does not take (non-float dtype, Fortran order, truncated data).
+    #[error("{}{}: {detail}", .path.display(), member_suffix(.member.as_deref()))]
+    Npy {
+        /// The `.npy` or `.npz` file.
+        path: PathBuf,
+        /// The archive member, for an `.npz`.
+        member: Option<String>,
+        /// What is wrong.
+        detail: String,
+    },
+    /// An `.npz` file is not a zip archive this reader can read, or lacks a member.
+    #[error("{}: not a usable .npz archive: {detail}", .path.display())]
+    Npz {
+        /// The `.npz` file.
+        path: PathBuf,
+        /// What is wrong.
+        detail: String,
+    },
+    /// The folder holds neither radiance layout's camera file.
+    #[error(
+        "{}: not a radiance scene folder: it has neither poses_bounds.npy (LLFF layout) nor \
+         cameras.npz / cameras_sphere.npz next to an image/ folder (NeuS/IDR layout)",
+        .dir.display()
+    )]
+    UnknownRadianceLayout {
+        /// The folder that was searched.
+        dir: PathBuf,
+    },
     /// A geometry error not tied to a particular file.
     #[error(transparent)]
     Geometry(#[from] GeometryError),
@@ -201,4 +230,8 @@ pub enum DataError {
 
 fn line_suffix(line: Option<usize>) -> String {
     line.map(|l| format!(":{l}")).unwrap_or_default()
+}
+
+fn member_suffix(member: Option<&str>) -> String {
+    member.map(|m| format!(" (member {m})")).unwrap_or_default()
 }

@@ -190,7 +190,7 @@ const MAX_DECODE_BYTES: u64 = 512 << 20;
 
 /// Opens and decodes an image, with errors naming the file. A header that claims more than
 /// [`MAX_PIXELS`] is refused before anything that size is allocated.
-fn decode(path: &Path) -> Result<DynamicImage, DataError> {
+pub(crate) fn decode(path: &Path) -> Result<DynamicImage, DataError> {
     crate::require_file(path)?;
     let mut reader = ImageReader::open(path)
         .and_then(ImageReader::with_guessed_format)

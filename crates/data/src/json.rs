@@ -8,7 +8,7 @@ use serde::de::DeserializeOwned;
 use crate::DataError;
 
 /// A matrix as written in JSON: rows of numbers. `null` (and `NaN`/`Infinity`, which
-/// [`read_json`] turns into `null`) become NaN so the pose checks report them per frame.
+/// `read_json` turns into `null`) become NaN so the pose checks report them per frame.
 pub type JsonMatrix = Vec<Vec<Option<f64>>>;
 
 /// Reads and parses a JSON file. Python's `json.dump` writes `NaN`, `Infinity` and

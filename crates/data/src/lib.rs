@@ -10,6 +10,7 @@ mod images;
 mod json;
 mod layouts;
 mod options;
+pub mod radiance;
 mod scene;
 
 #[cfg(test)]

@@ -31,7 +31,7 @@ pub enum EdgeMaps {
     /// The edge-map files the scene ships (PiDiNet's in ABC-NEF).
     #[default]
     Files,
-    /// Our detector on the colour images ([`detect_edges`]); every view needs one.
+    /// Our detector on the colour images ([`detect_edges`](crate::detect_edges)); every view needs one.
     Detect(EdgeDetector),
     /// [`EdgeMaps::Detect`] when every view has a colour image and the first one has a
     /// transparent background (a render of an isolated object, where the detector is

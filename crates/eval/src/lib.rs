@@ -1,6 +1,8 @@
 #![doc = include_str!("../README.md")]
 #![warn(missing_docs)]
 
+pub mod nvs;
+
 use std::collections::HashMap;
 use std::path::Path;
 
@@ -32,6 +34,44 @@ pub enum EvalError {
     EmptyGroundTruth {
         /// The GT folder.
         path: std::path::PathBuf,
+    },
+    /// A novel-view scene lacks views or masks the protocol needs.
+    #[error("{}: {detail}", .dir.display())]
+    Scene {
+        /// The folder (or file) at fault.
+        dir: std::path::PathBuf,
+        /// What is missing or wrong.
+        detail: String,
+    },
+    /// The renders cannot be matched to the test views.
+    #[error("renders in {}: {detail}", .dir.display())]
+    Renders {
+        /// The renders folder.
+        dir: std::path::PathBuf,
+        /// Why no match was made.
+        detail: String,
+    },
+    /// A render is not of its ground truth's size.
+    #[error("{}: {detail}", .path.display())]
+    RenderSize {
+        /// The render file.
+        path: std::path::PathBuf,
+        /// The two sizes.
+        detail: String,
+    },
+    /// A render file is not an image the metrics take.
+    #[error("{}: {detail}", .path.display())]
+    Render {
+        /// The render file.
+        path: std::path::PathBuf,
+        /// What is wrong.
+        detail: String,
+    },
+    /// An image built in code has the wrong number of pixels.
+    #[error("invalid image: {detail}")]
+    InvalidImage {
+        /// What is wrong.
+        detail: String,
     },
 }
 
