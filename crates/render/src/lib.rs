@@ -5,6 +5,7 @@ mod config;
 mod error;
 mod march;
 pub mod model;
+pub mod radiance;
 mod rays;
 mod sampler;
 mod silhouette;
