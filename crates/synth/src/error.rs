@@ -44,6 +44,22 @@ pub enum SynthError {
         /// The encoder's message.
         detail: String,
     },
+    /// A spec names a built-in object that does not exist.
+    #[error("unknown built-in object `{name}` (known: {known})")]
+    UnknownObject {
+        /// The name asked for.
+        name: String,
+        /// The built-in names, comma-separated.
+        known: String,
+    },
+    /// Encoding a `.npy` / `.npz` file failed.
+    #[error("{}: cannot encode arrays: {detail}", .path.display())]
+    Array {
+        /// The `.npy` or `.npz` file.
+        path: PathBuf,
+        /// The encoder's message.
+        detail: String,
+    },
     /// A camera could not be built.
     #[error(transparent)]
     Geometry(#[from] nef_geometry::GeometryError),

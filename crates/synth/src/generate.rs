@@ -244,7 +244,7 @@ fn temp_sibling(out_dir: &Path, tag: &str) -> Result<PathBuf, SynthError> {
     )))
 }
 
-fn make_temp_dir(out_dir: &Path) -> Result<PathBuf, SynthError> {
+pub(crate) fn make_temp_dir(out_dir: &Path) -> Result<PathBuf, SynthError> {
     if out_dir.exists() && !out_dir.is_dir() {
         return Err(SynthError::io(
             out_dir,
@@ -262,7 +262,7 @@ fn make_temp_dir(out_dir: &Path) -> Result<PathBuf, SynthError> {
     Ok(tmp)
 }
 
-fn swap_into_place(tmp: &Path, out_dir: &Path) -> Result<(), SynthError> {
+pub(crate) fn swap_into_place(tmp: &Path, out_dir: &Path) -> Result<(), SynthError> {
     if out_dir.is_dir() {
         let old = temp_sibling(out_dir, "old")?;
         std::fs::rename(out_dir, &old).map_err(|e| SynthError::io(out_dir, e))?;
@@ -276,11 +276,11 @@ fn swap_into_place(tmp: &Path, out_dir: &Path) -> Result<(), SynthError> {
     std::fs::rename(tmp, out_dir).map_err(|e| SynthError::io(out_dir, e))
 }
 
-fn mkdir(p: &Path) -> Result<(), SynthError> {
+pub(crate) fn mkdir(p: &Path) -> Result<(), SynthError> {
     std::fs::create_dir_all(p).map_err(|e| SynthError::io(p, e))
 }
 
-fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<(), SynthError> {
+pub(crate) fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<(), SynthError> {
     let text = serde_json::to_string_pretty(value).map_err(|e| SynthError::Parse {
         path: path.to_path_buf(),
         detail: e.to_string(),
@@ -289,7 +289,7 @@ fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<(), SynthErr
     Ok(())
 }
 
-fn image_err(path: &Path, e: impl std::fmt::Display) -> SynthError {
+pub(crate) fn image_err(path: &Path, e: impl std::fmt::Display) -> SynthError {
     SynthError::Image {
         path: path.to_path_buf(),
         detail: e.to_string(),

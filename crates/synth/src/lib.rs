@@ -7,6 +7,7 @@ mod error;
 mod generate;
 mod mesh;
 mod object;
+pub mod radiance;
 mod raycast;
 mod render;
 mod spec;
@@ -22,6 +23,7 @@ pub use generate::{
 };
 pub use mesh::{CIRCLE_SEGMENTS, FILLET_SEGMENTS, Mesh, QUARTER_SEGMENTS};
 pub use object::{MAX_SIDES, Solid, SynthObject, build};
+pub use radiance::{RadianceRecord, RadianceSceneSpec, write_radiance_scene};
 pub use raycast::{Hit, RayCaster};
 pub use render::{DEFAULT_SMOOTH_ANGLE_DEG, Pixel, Renderer, SynthView, TARGET, orbit_cameras};
 pub use spec::{Bore, ObjectSpec, Shape, StackPart, Transform, UnionPart};

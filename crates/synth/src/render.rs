@@ -1,7 +1,7 @@
 //! Cameras and ray-cast rendering: shaded RGBA, alpha and depth per view.
 
 use nalgebra::{Point3, Vector3};
-use nef_geometry::{Camera, Intrinsics, Pose, fibonacci_sphere};
+use nef_geometry::{Camera, Intrinsics, Pose, Ray, fibonacci_sphere};
 use rayon::prelude::*;
 
 use crate::{Mesh, RayCaster, SynthError};
@@ -9,9 +9,9 @@ use crate::{Mesh, RayCaster, SynthError};
 /// Where every camera looks (the centre of the unit cube).
 pub const TARGET: [f64; 3] = [0.5, 0.5, 0.5];
 /// Ambient share of the shading.
-const AMBIENT: f32 = 0.2;
+pub(crate) const AMBIENT: f32 = 0.2;
 /// Diffuse share of the shading.
-const DIFFUSE: f32 = 0.8;
+pub(crate) const DIFFUSE: f32 = 0.8;
 /// Red, green and blue are lit from three different directions (OpenCV camera frame:
 /// x right, y down, z forward; these point from the surface to the light). With three
 /// independent lights, two faces of different orientation never get the same colour, so
@@ -89,6 +89,19 @@ pub struct Renderer {
     smooth: Option<Vec<SmoothTriangle>>,
 }
 
+/// A ray's first hit (see [`Renderer::surface`]).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct SurfaceHit {
+    /// The hit point (world).
+    pub point: Point3<f64>,
+    /// Unit shading normal, on the side the ray came from.
+    pub normal: Vector3<f64>,
+    /// The triangle hit.
+    pub triangle: usize,
+    /// Distance along the ray.
+    pub t: f64,
+}
+
 #[derive(Debug, Clone, Copy)]
 struct SmoothTriangle {
     corners: [Point3<f64>; 3],
@@ -138,7 +151,7 @@ impl Renderer {
             .for_each(|(j, row)| {
                 for (i, px) in row.iter_mut().enumerate() {
                     let ray = camera.ray(i as u32, j as u32);
-                    let Some(hit) = self.caster.cast(&ray.origin, &ray.dir, f64::INFINITY) else {
+                    let Some(hit) = self.surface(&ray) else {
                         *px = Pixel {
                             color: [0.0; 3],
                             alpha: 0.0,
@@ -146,15 +159,7 @@ impl Renderer {
                         };
                         continue;
                     };
-                    let face = self.normals[hit.triangle];
-                    let mut n = match &self.smooth {
-                        Some(st) => st[hit.triangle].normal_at(&(ray.origin + ray.dir * hit.t)),
-                        None => face,
-                    };
-                    if face.dot(&ray.dir) > 0.0 {
-                        n = -n;
-                    }
-                    let nc = rot_t * n;
+                    let nc = rot_t * hit.normal;
                     let shade = |l: &Vector3<f64>| AMBIENT + DIFFUSE * (nc.dot(l).max(0.0) as f32);
                     *px = Pixel {
                         color: [shade(&lights[0]), shade(&lights[1]), shade(&lights[2])],
@@ -168,6 +173,26 @@ impl Renderer {
             height: h,
             pixels,
         }
+    }
+
+    /// The first surface a ray hits, with the shading normal turned to face the ray.
+    pub(crate) fn surface(&self, ray: &Ray) -> Option<SurfaceHit> {
+        let hit = self.caster.cast(&ray.origin, &ray.dir, f64::INFINITY)?;
+        let face = self.normals[hit.triangle];
+        let point = ray.at(hit.t);
+        let mut normal = match &self.smooth {
+            Some(st) => st[hit.triangle].normal_at(&point),
+            None => face,
+        };
+        if face.dot(&ray.dir) > 0.0 {
+            normal = -normal;
+        }
+        Some(SurfaceHit {
+            point,
+            normal,
+            triangle: hit.triangle,
+            t: hit.t,
+        })
     }
 
     /// Whether `p` is visible from `camera`: nothing on the segment from the camera centre
