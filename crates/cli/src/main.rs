@@ -9,6 +9,8 @@ mod common;
 mod eval;
 mod extract;
 mod fit;
+mod radiance;
+mod radiance_eval;
 mod reconstruct;
 mod synth;
 mod train;
@@ -44,6 +46,8 @@ enum Command {
     Synth(synth::SynthArgs),
     /// Train an edge-density field on a scene's edge maps (writes field.nef, train.json, renders).
     Train(train::TrainArgs),
+    /// Radiance fields from a few photographs (EdgeNeRF): train, render, eval.
+    Radiance(radiance::RadianceArgs),
 }
 
 fn init_logging(verbose: u8, quiet: bool) {
@@ -74,6 +78,7 @@ fn main() -> ExitCode {
         Command::Reconstruct(args) => reconstruct::run(&args, cli.quiet),
         Command::Demo(args) => reconstruct::run_demo(&args, cli.quiet),
         Command::Synth(args) => synth::run(&args),
+        Command::Radiance(args) => radiance::run(&args, cli.quiet),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -23,9 +23,58 @@ pub struct SynthArgs {
     /// Print the generated scenes as JSON (`[{"name", "dir", "line_only"}]`).
     #[arg(long)]
     pub json: bool,
+    /// Instead of the suite, write one photographs-like scene for radiance fields in this
+    /// layout (`llff`: 20 forward-facing views; `neus`: 49 views around the object with masks)
+    /// into `--output`.
+    #[arg(long, value_enum, value_name = "LAYOUT", requires = "output")]
+    pub radiance: Option<RadianceLayoutArg>,
+    /// The radiance scene's folder.
+    #[arg(short, long, value_name = "DIR")]
+    pub output: Option<PathBuf>,
+    /// The radiance scene's image size (default: LLFF 504x378, NeuS 400x300).
+    #[arg(long, value_name = "WxH")]
+    pub size: Option<String>,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum RadianceLayoutArg {
+    Llff,
+    Neus,
+}
+
+fn write_radiance(
+    layout: RadianceLayoutArg,
+    out: &std::path::Path,
+    size: Option<&str>,
+) -> Result<()> {
+    let mut spec = match layout {
+        RadianceLayoutArg::Llff => nef_synth::RadianceSceneSpec::llff(),
+        RadianceLayoutArg::Neus => nef_synth::RadianceSceneSpec::neus(),
+    };
+    if let Some(s) = size {
+        let (w, h) = s
+            .split_once('x')
+            .and_then(|(w, h)| Some((w.parse().ok()?, h.parse().ok()?)))
+            .with_context(|| format!("--size {s:?}: expected WxH, e.g. 504x378"))?;
+        spec.width = w;
+        spec.height = h;
+    }
+    nef_synth::write_radiance_scene(&spec, out)
+        .with_context(|| format!("writing the radiance scene {}", out.display()))?;
+    println!(
+        "wrote {} ({} views, {}x{})",
+        out.display(),
+        spec.views,
+        spec.width,
+        spec.height
+    );
+    Ok(())
 }
 
 pub fn run(args: &SynthArgs) -> Result<()> {
+    if let (Some(layout), Some(out)) = (args.radiance, &args.output) {
+        return write_radiance(layout, out, args.size.as_deref());
+    }
     let suite = nef_synth::Suite::read(&args.suite)
         .with_context(|| format!("reading the suite {}", args.suite.display()))?;
     suite.check()?;

@@ -2,6 +2,7 @@
 #![warn(missing_docs)]
 
 mod preview;
+pub mod radiance;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;

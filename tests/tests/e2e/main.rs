@@ -11,6 +11,7 @@ mod data_real;
 mod fit_reference;
 mod ground_truth;
 mod points_real;
+mod radiance_synthetic;
 mod reconstruct_reference;
 mod reconstruct_synthetic;
 mod reference_scores;
