@@ -836,7 +836,12 @@ mod tests {
         write_radiance_scene(spec, &dir).unwrap();
         let entries: Vec<_> = std::fs::read_dir(tmp.path()).unwrap().collect();
         assert_eq!(entries.len(), 1, "leftovers beside the scene");
-        let scene = load_radiance_scene(&dir, &RadianceOptions::default()).unwrap();
+        // At the written size: the default would reduce NeuS images by 4 as DTU's.
+        let opts = RadianceOptions {
+            downsample: Some(1),
+            ..RadianceOptions::default()
+        };
+        let scene = load_radiance_scene(&dir, &opts).unwrap();
         assert!(scene.skipped.is_empty(), "{:?}", scene.skipped);
         assert_eq!((scene.width, scene.height), (spec.width, spec.height));
         assert_eq!(scene.views.len(), spec.views);
