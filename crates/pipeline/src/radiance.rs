@@ -114,8 +114,8 @@ pub struct RadianceReport {
 /// The recipe for a scene: grid, schedule and losses. Forward-facing scenes train in NDC on a
 /// grid of about 4.7 pixels a voxel (161x121 vertices across at 504x378) and 97 deep, with
 /// FreeNeRF's occlusion prior on the first tenth of each ray; objects on a 161^3 cube in the
-/// unit-sphere frame (161^3 at 400x300). Measured on fern (docs/radiance.md): 600 steps score 17.9 dB on the
-/// held-out views, 2500 steps 19.3.
+/// unit-sphere frame (161^3 at 400x300). Measured on fern (docs/radiance.md): 600 steps score
+/// 17.9 dB on the held-out views, 2500 steps 19.3, 3000 steps 19.5 and 4000 steps 19.7.
 pub fn radiance_recipe(scene: &RadianceScene, edge_reg: bool, seed: u64) -> RadianceTrainConfig {
     let (resolution, min, max, occlusion) = match scene.layout {
         RadianceLayout::Llff => {
@@ -145,7 +145,7 @@ pub fn radiance_recipe(scene: &RadianceScene, edge_reg: bool, seed: u64) -> Radi
             init_color: 0.0,
         },
         upsample_at: vec![0.1, 0.3],
-        steps: 3000,
+        steps: 4000,
         patches: 1024,
         lr: 0.08,
         lr_final: 0.008,
