@@ -149,3 +149,19 @@ fn field_kind_parser() -> impl clap::builder::TypedValueParser<Value = FieldKind
         // Only the names above get here, and each parses.
         .map(|s| s.parse::<FieldKind>().unwrap_or(FieldKind::Voxel))
 }
+
+/// The bar of a training run: a thousandth per tick, hidden with `--quiet`.
+pub fn training_bar(quiet: bool) -> indicatif::ProgressBar {
+    let bar = if quiet {
+        indicatif::ProgressBar::hidden()
+    } else {
+        indicatif::ProgressBar::new(1000)
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} training [{elapsed_precise}] {bar:30} {percent:>3}% {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar
+}

@@ -130,17 +130,7 @@ fn train(args: &TrainArgs, quiet: bool) -> Result<()> {
     std::fs::create_dir_all(&args.output)
         .with_context(|| format!("creating the output folder {}", args.output.display()))?;
     let _lock = nef_io::OutputLock::acquire(&args.output)?;
-    let bar = if quiet {
-        indicatif::ProgressBar::hidden()
-    } else {
-        indicatif::ProgressBar::new(1000)
-    };
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{spinner} training [{elapsed_precise}] {bar:30} {percent:>3}% {msg}",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
+    let bar = crate::common::training_bar(quiet);
     let cfg = RadianceRunConfig {
         scene: args.scene.clone(),
         n_train: usize::from(args.views),

@@ -37,34 +37,31 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         println!("{:<16} {:>8} {:>7} {:>7}", "view", "PSNR", "SSIM", "SSIM7");
     }
     let opt = |x: Option<f64>, p: usize| x.map_or_else(|| "-".to_string(), |v| format!("{v:.p$}"));
-    for r in &report.per_image {
-        print!(
-            "{:<16} {:>8.3} {:>7.4} {:>7.4}",
-            r.gt, r.psnr, r.ssim, r.ssim_skimage7
-        );
+    // One line per view, then the means: label, PSNR, both SSIMs, the masked three.
+    let row = |label: &str, v: [f64; 3], m: [Option<f64>; 3]| {
+        print!("{label:<16} {:>8.3} {:>7.4} {:>7.4}", v[0], v[1], v[2]);
         if masked {
             print!(
                 " {:>8} {:>7} {:>7}",
-                opt(r.psnr_masked, 3),
-                opt(r.ssim_masked, 4),
-                opt(r.ssim_skimage7_masked, 4)
+                opt(m[0], 3),
+                opt(m[1], 4),
+                opt(m[2], 4)
             );
         }
         println!();
-    }
-    let m = &report.mean;
-    print!(
-        "{:<16} {:>8.3} {:>7.4} {:>7.4}",
-        "mean", m.psnr, m.ssim, m.ssim_skimage7
-    );
-    if masked {
-        print!(
-            " {:>8} {:>7} {:>7}",
-            opt(m.psnr_masked, 3),
-            opt(m.ssim_masked, 4),
-            opt(m.ssim_skimage7_masked, 4)
+    };
+    for r in &report.per_image {
+        row(
+            &r.gt,
+            [r.psnr, r.ssim, r.ssim_skimage7],
+            [r.psnr_masked, r.ssim_masked, r.ssim_skimage7_masked],
         );
     }
-    println!();
+    let m = &report.mean;
+    row(
+        "mean",
+        [m.psnr, m.ssim, m.ssim_skimage7],
+        [m.psnr_masked, m.ssim_masked, m.ssim_skimage7_masked],
+    );
     Ok(())
 }

@@ -49,17 +49,7 @@ pub fn run(args: &TrainArgs, quiet: bool) -> Result<()> {
     config.resume = args.run.resume;
     let mut field = field_for_scene(args.run.training.field, &scene, args.run.training.seed)?;
 
-    let bar = if quiet {
-        indicatif::ProgressBar::hidden()
-    } else {
-        indicatif::ProgressBar::new(1000)
-    };
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{spinner} training [{elapsed_precise}] {bar:30} {percent:>3}% {msg}",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
+    let bar = crate::common::training_bar(quiet);
     let trained = train(&scene, &mut field, &config, |p: &Progress| {
         bar.set_position((p.fraction * 1000.0) as u64);
         if p.step % 5 == 1 {

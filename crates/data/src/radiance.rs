@@ -284,17 +284,7 @@ fn check_memory(dir: &Path, views: usize, probe: &Path, reduce: u32) -> Result<(
     let full = u64::from(w) * u64::from(h);
     let kept = full / u64::from(reduce.max(1)).pow(2);
     let needed = views as u64 * kept * 16 + rayon::current_num_threads() as u64 * full * 48;
-    if needed > available {
-        return Err(DataError::NotEnoughMemory {
-            path: dir.to_path_buf(),
-            views,
-            width: w,
-            height: h,
-            needed_mib: needed >> 20,
-            available_mib: available >> 20,
-        });
-    }
-    Ok(())
+    crate::scene::require_memory(needed, available, dir, views, (w, h))
 }
 
 /// Decodes the images (and masks) of `jobs` in parallel, reduced by `reduce`.

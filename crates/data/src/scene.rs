@@ -220,12 +220,30 @@ fn check_memory(frames: &[FrameSpec], opts: &LoadOptions) -> Result<(), DataErro
         return Ok(());
     };
     let needed = memory_needed(frames.len(), w, h, opts, rayon::current_num_threads());
+    require_memory(
+        needed,
+        available,
+        probe.parent().unwrap_or(probe),
+        frames.len(),
+        (w, h),
+    )
+}
+
+/// [`DataError::NotEnoughMemory`] when loading `views` images of `size` from `path` needs
+/// more than the `available` bytes.
+pub(crate) fn require_memory(
+    needed: u64,
+    available: u64,
+    path: &Path,
+    views: usize,
+    (width, height): (u32, u32),
+) -> Result<(), DataError> {
     if needed > available {
         return Err(DataError::NotEnoughMemory {
-            path: probe.parent().unwrap_or(probe).to_path_buf(),
-            views: frames.len(),
-            width: w,
-            height: h,
+            path: path.to_path_buf(),
+            views,
+            width,
+            height,
             needed_mib: needed >> 20,
             available_mib: available >> 20,
         });

@@ -588,7 +588,7 @@ fn write_outputs(
     Ok(())
 }
 
-fn save_png(img: &image::RgbImage, path: &Path) -> Result<(), PipelineError> {
+pub(crate) fn save_png(img: &image::RgbImage, path: &Path) -> Result<(), PipelineError> {
     let mut bytes = Vec::new();
     img.write_to(
         &mut std::io::Cursor::new(&mut bytes),

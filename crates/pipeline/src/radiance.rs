@@ -336,7 +336,7 @@ pub fn radiance_train(
         },
     )?;
     let frame = radiance_frame(&scene)?;
-    let images: Vec<TrainImage> = scene
+    let mut images: Vec<TrainImage> = scene
         .train_views()
         .map(|v| TrainImage {
             width: v.intrinsics.width,
@@ -357,7 +357,6 @@ pub fn radiance_train(
     if let Some(s) = cfg.steps {
         tc.steps = s;
     }
-    let mut images = images;
     if tc.unseen_fraction > 0.0 && tc.edge_reg.is_some() {
         images.extend(
             virtual_views(&scene, VIRTUAL_VIEWS, cfg.seed)
@@ -387,16 +386,6 @@ pub fn radiance_train(
         .count() as f64
         / pixels.max(1) as f64;
     let load_seconds = t0.elapsed().as_secs_f64();
-    let mut tc = cfg
-        .recipe
-        .clone()
-        .unwrap_or_else(|| radiance_recipe(&scene, cfg.edge_reg, cfg.seed));
-    if !cfg.edge_reg {
-        tc.edge_reg = None;
-    }
-    if let Some(s) = cfg.steps {
-        tc.steps = s;
-    }
     let (grid, train) = train_radiance(&images, &tc, progress)?;
     std::fs::create_dir_all(&cfg.out).map_err(|source| nef_io::IoError {
         path: cfg.out.clone(),
@@ -483,9 +472,7 @@ pub fn radiance_render(
     split: RenderSplit,
     out: &Path,
 ) -> Result<Vec<RenderedView>, PipelineError> {
-    let ckpt = RadianceCheckpoint::<RadianceMeta>::load(field)?;
-    let grid = ckpt.grid()?;
-    let meta = &ckpt.meta;
+    let (grid, meta) = load_radiance_field(field)?;
     let scene = load_radiance_scene(
         &meta.scene,
         &RadianceOptions {
@@ -515,9 +502,9 @@ pub fn radiance_render(
         let to8 = |x: f32| (x.clamp(0.0, 1.0) * 255.0).round() as u8;
         let rgb: Vec<u8> = px.iter().flat_map(|o| o.rgb.map(to8)).collect();
         let (lo, hi) = depth_range(&px, &rays);
-        let depth: Vec<u8> = px
+        let depth: Vec<f32> = px
             .iter()
-            .map(|o| to8(1.0 - (o.depth - lo) / (hi - lo).max(1e-6)))
+            .map(|o| 1.0 - (o.depth - lo) / (hi - lo).max(1e-6))
             .collect();
         let normal: Vec<u8> = px
             .iter()
@@ -527,21 +514,18 @@ pub fn radiance_render(
                 n.map(|x| to8(0.5 + 0.5 * x / len))
             })
             .collect();
-        save_png(&out.join(&name), w, h, image::ColorType::Rgb8, &rgb)?;
-        save_png(
-            &out.join("depth").join(&name),
-            w,
-            h,
-            image::ColorType::L8,
-            &depth,
-        )?;
-        save_png(
-            &out.join("normal").join(&name),
-            w,
-            h,
-            image::ColorType::Rgb8,
-            &normal,
-        )?;
+        for (path, bytes) in [
+            (out.join(&name), rgb),
+            (out.join("normal").join(&name), normal),
+        ] {
+            let img =
+                image::RgbImage::from_raw(w, h, bytes).ok_or_else(|| PipelineError::Preview {
+                    path: path.clone(),
+                    detail: format!("not {w}x{h} pixels"),
+                })?;
+            crate::save_png(&img, &path)?;
+        }
+        nef_render::write_gray_png(&out.join("depth").join(&name), w, h, &depth)?;
         done.push(RenderedView {
             name,
             seconds: t.elapsed().as_secs_f64(),
@@ -565,29 +549,6 @@ fn depth_range(px: &[nef_render::radiance::RayOutput], rays: &[RadianceRay]) -> 
     }
     d.sort_by(f32::total_cmp);
     (d[d.len() / 100], d[d.len() * 99 / 100])
-}
-
-fn save_png(
-    path: &Path,
-    w: u32,
-    h: u32,
-    color: image::ColorType,
-    bytes: &[u8],
-) -> Result<(), PipelineError> {
-    let mut png = Vec::new();
-    image::ImageEncoder::write_image(
-        image::codecs::png::PngEncoder::new(&mut png),
-        bytes,
-        w,
-        h,
-        color.into(),
-    )
-    .map_err(|e| PipelineError::Preview {
-        path: path.to_path_buf(),
-        detail: e.to_string(),
-    })?;
-    nef_io::write_atomic(path, |f| f.write_all(&png))?;
-    Ok(())
 }
 
 /// Loads a radiance checkpoint written by [`radiance_train`].

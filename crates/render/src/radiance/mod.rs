@@ -139,8 +139,7 @@ pub struct RayScratch<T> {
     positions: Vec<[f32; 3]>,
     dirs: Vec<[f32; 3]>,
     out: Vec<RadianceSample>,
-    /// Per evaluated sample: ray parameter, `delta * sigma`-ready step length, alpha,
-    /// transmittance before it.
+    /// Per evaluated sample: ray parameter, alpha, transmittance before it.
     t: Vec<f32>,
     alpha: Vec<f32>,
     trans: Vec<f32>,
@@ -148,11 +147,7 @@ pub struct RayScratch<T> {
     tape: T,
     /// The output of the last forward march.
     last: RayOutput,
-    /// Transmittance after the last sample.
-    t_end: f32,
     step: f32,
-    background: [f32; 3],
-    t_far: f32,
     near_t: f32,
 }
 
@@ -176,13 +171,10 @@ pub fn march_forward<F: RadianceField>(
     let dir_len = (ray.dir[0].powi(2) + ray.dir[1].powi(2) + ray.dir[2].powi(2)).sqrt();
     let mut out = RayOutput::default();
     s.step = settings.step;
-    s.background = settings.background;
-    s.t_far = ray.t_far;
     s.near_t = settings.near_t;
     if !(dir_len > 0.0) || !(ray.t_far > ray.t_near) {
         out.rgb = settings.background;
         out.depth = ray.t_far;
-        s.t_end = 1.0;
         s.last = out;
         return out;
     }
@@ -243,7 +235,6 @@ pub fn march_forward<F: RadianceField>(
     out.depth += trans * ray.t_far;
     out.opacity = 1.0 - trans;
     out.samples = s.out.len() as u32;
-    s.t_end = trans;
     s.last = out;
     out
 }
