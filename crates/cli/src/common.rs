@@ -4,21 +4,26 @@ use std::path::PathBuf;
 
 use anyhow::{Result, bail};
 use clap::Args;
-use nef_data::{EdgeDetector, EdgeMaps};
+use nef_data::{EdgeDetector, EdgeMaps, PhotoEdgeDetector};
 use nef_field::FieldKind;
+use nef_geometry::Aabb;
 use nef_render::TrainConfig;
 
 /// Where the training edge maps come from (`--edges`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum EdgesArg {
     /// Detect them on the renders when the scene's colour images have a transparent
-    /// background (renders of an isolated object, as in ABC-NEF); otherwise read the maps.
+    /// background (renders of an isolated object, as in ABC-NEF); otherwise read the
+    /// scene's maps where it has them, else detect them with the photograph detector.
     #[default]
     Auto,
     /// Read the scene's edge-map files (PiDiNet's in ABC-NEF).
     Files,
-    /// Always detect them on the colour images.
+    /// Always detect them on the colour images with the render detector.
     Detect,
+    /// Always detect them with the photograph detector (multi-scale gradients, thin edges,
+    /// thresholds relative to each image's noise).
+    Photo,
 }
 
 impl EdgesArg {
@@ -28,6 +33,7 @@ impl EdgesArg {
             EdgesArg::Auto => EdgeMaps::Auto(EdgeDetector::default()),
             EdgesArg::Files => EdgeMaps::Files,
             EdgesArg::Detect => EdgeMaps::Detect(EdgeDetector::default()),
+            EdgesArg::Photo => EdgeMaps::DetectPhoto(PhotoEdgeDetector::default()),
         }
     }
 }
@@ -71,7 +77,8 @@ impl RunArgs {
 /// The scene to train on and how to read it.
 #[derive(Debug, Args)]
 pub struct SceneArgs {
-    /// Scene folder (ABC-NEF / NeRF layout or EMAP layout).
+    /// Scene folder: ABC-NEF / NeRF layout, EMAP layout, or a COLMAP capture (a sparse
+    /// model in sparse/0, text or binary, with the photographs in images/).
     #[arg(long, value_name = "DIR")]
     pub scene: PathBuf,
     /// Width the edge maps are resized to for training.
@@ -83,6 +90,10 @@ pub struct SceneArgs {
     /// Fail when any view is unusable (unreadable image, bad pose) instead of skipping it.
     #[arg(long)]
     pub strict: bool,
+    /// A capture's region of interest in its own world frame (COLMAP); default: from the
+    /// sparse points, else the hull of the views' edges.
+    #[arg(long, value_name = "x0,y0,z0,x1,y1,z1", value_parser = crate::extract::parse_bounds)]
+    pub bbox: Option<Aabb>,
 }
 
 impl SceneArgs {

@@ -63,7 +63,7 @@ fn parse_method(s: &str) -> Result<Method, String> {
     s.parse::<Method>().map_err(|e| e.to_string())
 }
 
-fn parse_bounds(s: &str) -> Result<Aabb, String> {
+pub(crate) fn parse_bounds(s: &str) -> Result<Aabb, String> {
     let v: Vec<f64> = s
         .split(',')
         .map(|t| t.trim().parse::<f64>())

@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod common;
+mod edges;
 mod eval;
 mod extract;
 mod fit;
@@ -48,6 +49,8 @@ enum Command {
     Train(train::TrainArgs),
     /// Radiance fields from a few photographs (EdgeNeRF): train, render, eval.
     Radiance(radiance::RadianceArgs),
+    /// Write the 2D edge maps a reconstruction of the scene would train on (PNG per view).
+    Edges(edges::EdgesArgs),
 }
 
 fn init_logging(verbose: u8, quiet: bool) {
@@ -79,6 +82,7 @@ fn main() -> ExitCode {
         Command::Demo(args) => reconstruct::run_demo(&args, cli.quiet),
         Command::Synth(args) => synth::run(&args),
         Command::Radiance(args) => radiance::run(&args, cli.quiet),
+        Command::Edges(args) => edges::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -30,6 +30,19 @@ pub struct ReconstructArgs {
     /// Print report.json on stdout instead of a summary.
     #[arg(long)]
     pub json: bool,
+    /// Frame of the curves and points of a capture in its own frame (COLMAP): the
+    /// capture's (default) or the normalised one the field was trained in.
+    #[arg(long, value_enum, default_value_t = FrameArg::Capture)]
+    pub frame: FrameArg,
+}
+
+/// `--frame`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum FrameArg {
+    /// The capture's own world frame.
+    Capture,
+    /// The training frame (the region of interest in the unit cube).
+    Normalized,
 }
 
 fn config(args: &ReconstructArgs) -> Result<ReconstructConfig> {
@@ -44,6 +57,11 @@ fn config(args: &ReconstructArgs) -> Result<ReconstructConfig> {
         keep_field: args.keep_field,
         strict: args.run.scene.strict,
         resume: args.run.resume,
+        bbox: args.run.scene.bbox,
+        frame: match args.frame {
+            FrameArg::Capture => nef_pipeline::OutputFrame::Capture,
+            FrameArg::Normalized => nef_pipeline::OutputFrame::Normalized,
+        },
         ..ReconstructConfig::default()
     })
 }
@@ -120,8 +138,26 @@ pub fn summary(r: &ReconstructReport) -> String {
         match r.edge_maps {
             nef_data::EdgeOrigin::Files => "the scene's edge maps",
             nef_data::EdgeOrigin::Detected => "edges detected on the renders",
+            nef_data::EdgeOrigin::DetectedPhoto => "edges detected on the photographs",
         }
     );
+    if let Some(c) = &r.capture {
+        let _ = writeln!(
+            s,
+            "capture frame: region of interest {:?} to {:?} (from {}), outputs in the {} frame",
+            c.roi.min.coords.as_slice(),
+            c.roi.max.coords.as_slice(),
+            match c.roi_source {
+                nef_data::RoiSource::Bbox => "--bbox",
+                nef_data::RoiSource::Points => "the sparse points",
+                nef_data::RoiSource::EdgeHull => "the hull of the views' edges",
+            },
+            match r.settings.frame {
+                nef_pipeline::OutputFrame::Capture => "capture's",
+                nef_pipeline::OutputFrame::Normalized => "normalised training",
+            }
+        );
+    }
     if !r.skipped_views.is_empty() {
         let names: Vec<&str> = r.skipped_views.iter().map(|v| v.name.as_str()).collect();
         let _ = writeln!(

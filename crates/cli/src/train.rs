@@ -33,6 +33,7 @@ pub fn run(args: &TrainArgs, quiet: bool) -> Result<()> {
         resolution: Some(args.run.scene.resolution),
         edges: args.run.scene.edges.maps(),
         strict: args.run.scene.strict,
+        bbox: args.run.scene.bbox,
         ..LoadOptions::default()
     };
     let scene = load_scene(&args.run.scene.scene, &opts)

@@ -83,6 +83,22 @@ pub struct CurveSet {
 pub(crate) const IN_MEMORY: &str = "<in-memory curve set>";
 
 impl CurveSet {
+    /// The set with every control point and junction mapped by `f` (an affine frame change
+    /// keeps every curve's kind and every junction's ends).
+    pub fn map_points(&self, f: impl Fn(&Point3<f64>) -> Point3<f64>) -> CurveSet {
+        CurveSet {
+            curves: self.curves.iter().map(|c| c.map_points(&f)).collect(),
+            junctions: self
+                .junctions
+                .iter()
+                .map(|j| Junction {
+                    position: f(&j.position),
+                    ends: j.ends.clone(),
+                })
+                .collect(),
+        }
+    }
+
     /// A set of `curves` without junctions.
     pub fn new(curves: Vec<Curve>) -> Self {
         Self {

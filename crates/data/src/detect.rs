@@ -233,7 +233,7 @@ fn excess_steps(
 
 /// The last step of [`detect_edges`]: a separable `[1 2 1] / 4` blur with clamped borders,
 /// then `gain`, clamped to `[0, 1]`.
-fn finish_response(raw: &[f32], w: usize, h: usize, gain: f32) -> Vec<f32> {
+pub(crate) fn finish_response(raw: &[f32], w: usize, h: usize, gain: f32) -> Vec<f32> {
     if w == 0 || h == 0 || raw.len() != w * h {
         return raw.to_vec();
     }

@@ -24,8 +24,9 @@ pub enum DataError {
     },
     /// The folder holds neither layout's camera file.
     #[error(
-        "{}: not a scene folder: it has neither transforms_train.json (NeRF/Blender layout) \
-         nor meta_data.json (EMAP layout)",
+        "{}: not a scene folder: it has neither transforms_train.json (NeRF/Blender layout), \
+         meta_data.json (EMAP layout) nor a COLMAP model with images/ (sparse/0/cameras.txt \
+         or .bin)",
         .dir.display()
     )]
     UnknownLayout {
@@ -183,7 +184,7 @@ pub enum DataError {
         available_mib: u64,
     },
     /// `Split::Val` was asked of a layout that has none.
-    #[error("{}: the EMAP layout has no validation split (all frames are training views)", .path.display())]
+    #[error("{}: this layout has no validation split (all frames are training views)", .path.display())]
     NoValSplit {
         /// The camera file.
         path: PathBuf,

@@ -70,6 +70,16 @@ pub(crate) struct Parsed {
     pub near: f64,
     pub far: f64,
     pub world_to_gt: Option<Matrix4<f64>>,
+    /// Set when the poses are in a capture's own world frame, to be normalised once the
+    /// views are loaded (`bounds`, `near` and `far` are then replaced).
+    pub capture: Option<CaptureHint>,
+}
+
+/// What a capture offers for finding its region of interest.
+#[derive(Debug, Default)]
+pub(crate) struct CaptureHint {
+    /// Sparse structure-from-motion points (may be empty).
+    pub points: Vec<nalgebra::Point3<f64>>,
 }
 
 /// One frame: where its images are and what is known of its camera.
@@ -96,6 +106,12 @@ pub(crate) enum CameraSpec {
         k: Matrix3<f64>,
         width: u32,
         height: u32,
+    },
+    /// A pinhole camera of the image's stated size with lens distortion: the images are
+    /// resampled onto the pinhole camera when loaded.
+    Distorted {
+        intrinsics: nef_geometry::Intrinsics,
+        distortion: crate::colmap::Distortion,
     },
 }
 

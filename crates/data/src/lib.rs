@@ -1,6 +1,7 @@
 #![doc = include_str!("../README.md")]
 #![warn(missing_docs)]
 
+pub mod colmap;
 mod detect;
 mod error;
 mod features;
@@ -9,9 +10,12 @@ pub mod gt;
 mod images;
 mod json;
 mod layouts;
+mod normalize;
 mod options;
+mod photo;
 pub mod radiance;
 mod scene;
+mod undistort;
 
 #[cfg(test)]
 mod tests;
@@ -25,7 +29,9 @@ pub use images::{EdgeMap, RgbImage, alpha_of, load_alpha, load_edge_map, load_rg
 pub use json::JsonMatrix;
 pub use layouts::Layout;
 pub use layouts::nerf::{TransformsFile, TransformsFrame};
+pub use normalize::{BOX_MARGIN, CaptureFrame, RoiSource};
 pub use options::{EdgeMaps, EdgeOrigin, EdgeSource, LoadOptions, Split};
+pub use photo::{PhotoEdgeDetector, detect_photo_edges, photo_edge_pixels};
 pub use scene::{
     EMPTY_EDGE_THRESHOLD, FEW_VIEWS, MIN_VIEWS, Scene, View, available_memory, load_scene,
 };

@@ -2,7 +2,10 @@
 
 use serde::{Deserialize, Serialize};
 
+use nef_geometry::Aabb;
+
 use crate::detect::EdgeDetector;
+use crate::photo::PhotoEdgeDetector;
 
 /// Which edge detector's maps to read (EMAP only; the NeRF layout has one set of maps).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
@@ -33,9 +36,14 @@ pub enum EdgeMaps {
     Files,
     /// Our detector on the colour images ([`detect_edges`](crate::detect_edges)); every view needs one.
     Detect(EdgeDetector),
-    /// [`EdgeMaps::Detect`] when every view has a colour image and the first one has a
-    /// transparent background (a render of an isolated object, where the detector is
-    /// exact); otherwise [`EdgeMaps::Files`], as for photographs.
+    /// Our photograph detector ([`detect_photo_edges`](crate::detect_photo_edges)) on the
+    /// colour images.
+    DetectPhoto(PhotoEdgeDetector),
+    /// When every view has a colour image: [`EdgeMaps::Detect`] with this detector if the
+    /// first one has a transparent background (a render of an isolated object, where the
+    /// detector is exact), else the scene's edge-map files where the first view has one,
+    /// else [`EdgeMaps::DetectPhoto`] with the default photograph detector. Without colour
+    /// images, the files.
     Auto(EdgeDetector),
 }
 
@@ -46,8 +54,10 @@ pub enum EdgeOrigin {
     /// Read from the scene's edge-map files.
     #[default]
     Files,
-    /// Detected on the colour images.
+    /// Detected on the colour images (renders with a transparent background).
     Detected,
+    /// Detected on photographs by the photograph detector.
+    DetectedPhoto,
 }
 
 /// Which views to load.
@@ -79,4 +89,7 @@ pub struct LoadOptions {
     pub split: Split,
     /// Refuse the scene when any view is unusable, instead of skipping that view.
     pub strict: bool,
+    /// The region of interest of a capture in its own frame (COLMAP), instead of finding
+    /// it from the sparse points or the views' edges.
+    pub bbox: Option<Aabb>,
 }

@@ -11,7 +11,10 @@ use crate::detect::{EdgeDetector, detect_edges};
 use crate::frames::{CENTRE_TOLERANCE_PX, CameraSpec, FrameSpec, SkippedView, frame_name};
 use crate::images::{EdgeMap, RgbImage, alpha_of, load_alpha, load_edge_map, load_rgb};
 use crate::layouts::{self, Layout};
+use crate::normalize::{CaptureFrame, normalise_views, region_of_interest};
 use crate::options::{EdgeMaps, EdgeOrigin, LoadOptions};
+use crate::photo::{PhotoEdgeDetector, detect_photo_edges};
+use crate::undistort::{undistort_map, undistort_rgb};
 
 /// An edge map counts as empty when every pixel is below this value.
 pub const EMPTY_EDGE_THRESHOLD: f32 = 0.01;
@@ -59,6 +62,10 @@ pub struct Scene {
     /// The frames left out because their camera or one of their images is unusable, in
     /// frame order.
     pub skipped: Vec<SkippedView>,
+    /// For captures in their own world frame (COLMAP): how that frame maps to the one the
+    /// views' cameras, `bounds`, `near` and `far` are in. `None`: the file's frame is the
+    /// training frame.
+    pub capture: Option<CaptureFrame>,
 }
 
 impl Scene {
@@ -174,7 +181,28 @@ pub fn load_scene(dir: impl AsRef<Path>, opts: &LoadOptions) -> Result<Scene, Da
             tracing::warn!(path = %v.edge_path.display(), "edge map is empty");
         }
     }
-    let views: Vec<View> = loaded.into_iter().map(|(v, _)| v).collect();
+    let mut views: Vec<View> = loaded.into_iter().map(|(v, _)| v).collect();
+    let (mut bounds, mut near, mut far) = (parsed.bounds, parsed.near, parsed.far);
+    let capture = match &parsed.capture {
+        None => None,
+        Some(hint) => {
+            let (roi, roi_source) = region_of_interest(&views, &hint.points, opts.bbox)?;
+            let (to_train, b, n, f) = normalise_views(&mut views, &roi)?;
+            (bounds, near, far) = (b, n, f);
+            tracing::info!(
+                ?roi_source,
+                min = ?roi.min.coords.as_slice(),
+                max = ?roi.max.coords.as_slice(),
+                scale = to_train.scale,
+                "region of interest"
+            );
+            Some(CaptureFrame {
+                to_train,
+                roi,
+                roi_source,
+            })
+        }
+    };
     tracing::info!(
         root = %dir.display(),
         ?layout,
@@ -187,16 +215,17 @@ pub fn load_scene(dir: impl AsRef<Path>, opts: &LoadOptions) -> Result<Scene, Da
         root: dir.to_path_buf(),
         layout,
         views,
-        edge_origin: if detector.is_some() {
-            EdgeOrigin::Detected
-        } else {
-            EdgeOrigin::Files
+        edge_origin: match detector {
+            None => EdgeOrigin::Files,
+            Some(Detector::Render(_)) => EdgeOrigin::Detected,
+            Some(Detector::Photo(_)) => EdgeOrigin::DetectedPhoto,
         },
-        bounds: parsed.bounds,
-        near: parsed.near,
-        far: parsed.far,
+        bounds,
+        near,
+        far,
         world_to_gt: parsed.world_to_gt,
         skipped,
+        capture,
     })
 }
 
@@ -301,14 +330,28 @@ pub fn available_memory() -> Option<u64> {
     Some(avail)
 }
 
+/// A detector run on the views' colour images.
+#[derive(Debug, Clone, Copy)]
+enum Detector {
+    Render(EdgeDetector),
+    Photo(PhotoEdgeDetector),
+}
+
+impl Detector {
+    fn run(&self, img: &RgbImage) -> EdgeMap {
+        match self {
+            Detector::Render(d) => detect_edges(img, d),
+            Detector::Photo(d) => detect_photo_edges(img, d),
+        }
+    }
+}
+
 /// The detector to run on every view's colour image, or `None` to read the edge-map files.
-fn edge_detector(
-    frames: &[FrameSpec],
-    opts: &LoadOptions,
-) -> Result<Option<EdgeDetector>, DataError> {
+fn edge_detector(frames: &[FrameSpec], opts: &LoadOptions) -> Result<Option<Detector>, DataError> {
     match opts.edges {
         EdgeMaps::Files => Ok(None),
-        EdgeMaps::Detect(d) => Ok(Some(d)),
+        EdgeMaps::Detect(d) => Ok(Some(Detector::Render(d))),
+        EdgeMaps::DetectPhoto(d) => Ok(Some(Detector::Photo(d))),
         EdgeMaps::Auto(d) => {
             if !frames.iter().all(|f| f.rgb_path.is_file()) {
                 return Ok(None);
@@ -319,8 +362,34 @@ fn edge_detector(
                 .iter()
                 .find_map(|f| load_alpha(&f.rgb_path).ok())
                 .is_some_and(|a| a.is_some());
-            Ok(masked.then_some(d))
+            if masked {
+                return Ok(Some(Detector::Render(d)));
+            }
+            let has_maps = frames
+                .first()
+                .is_some_and(|f| f.edge_path != f.rgb_path && f.edge_path.is_file());
+            Ok((!has_maps).then_some(Detector::Photo(PhotoEdgeDetector::default())))
         }
+    }
+}
+
+/// A distorted camera's image resampled onto its pinhole camera (others unchanged).
+fn undistorted_rgb(f: &FrameSpec, img: RgbImage) -> RgbImage {
+    match &f.camera {
+        CameraSpec::Distorted {
+            intrinsics,
+            distortion,
+        } if !distortion.is_identity() => undistort_rgb(&img, intrinsics, distortion),
+        _ => img,
+    }
+}
+
+/// The file a view's edge map came from.
+fn edge_path_of(f: &FrameSpec, detected: bool) -> PathBuf {
+    if detected {
+        f.rgb_path.clone()
+    } else {
+        f.edge_path.clone()
     }
 }
 
@@ -328,7 +397,7 @@ fn load_view(
     f: &FrameSpec,
     json_path: &Path,
     opts: &LoadOptions,
-    detector: Option<&EdgeDetector>,
+    detector: Option<&Detector>,
 ) -> Result<(View, bool), DataError> {
     let (edge, colour, edge_path) = match detector {
         Some(det) => {
@@ -343,10 +412,20 @@ fn load_view(
                     source,
                 });
             }
-            let c = load_rgb(&f.rgb_path)?;
-            (detect_edges(&c, det), Some(c), f.rgb_path.clone())
+            let c = undistorted_rgb(f, load_rgb(&f.rgb_path)?);
+            (det.run(&c), Some(c), f.rgb_path.clone())
         }
-        None => (load_edge_map(&f.edge_path)?, None, f.edge_path.clone()),
+        None => {
+            let mut e = load_edge_map(&f.edge_path)?;
+            if let CameraSpec::Distorted {
+                intrinsics,
+                distortion,
+            } = &f.camera
+            {
+                e = undistort_map(&e, intrinsics, distortion);
+            }
+            (e, None, f.edge_path.clone())
+        }
     };
     let (w, h) = (edge.width, edge.height);
     let bad_k = |source| DataError::BadIntrinsics {
@@ -386,6 +465,20 @@ fn load_view(
             }
             Intrinsics::from_opencv_matrix(&k, w, h).map_err(bad_k)?
         }
+        CameraSpec::Distorted { intrinsics, .. } => {
+            if (w, h) != (intrinsics.width, intrinsics.height) {
+                return Err(DataError::SizeMismatch {
+                    path: edge_path_of(f, detector.is_some()),
+                    detail: format!(
+                        "image is {w}x{h} but its camera in {} is {}x{}",
+                        json_path.display(),
+                        intrinsics.width,
+                        intrinsics.height
+                    ),
+                });
+            }
+            intrinsics
+        }
     };
     // The colour image (and so its alpha) must match its edge map.
     let check_size = |p: &Path, cw: u32, ch: u32| {
@@ -405,7 +498,7 @@ fn load_view(
     let p = &f.rgb_path;
     let colour = match colour {
         None if opts.load_rgb => {
-            let c = load_rgb(p)?;
+            let c = undistorted_rgb(f, load_rgb(p)?);
             check_size(p, c.width, c.height)?;
             Some(c)
         }

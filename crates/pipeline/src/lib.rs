@@ -67,7 +67,18 @@ pub enum PipelineError {
 pub use nef_data::{FEW_VIEWS, MIN_VIEWS};
 
 /// The version of [`ReconstructReport`]'s layout (`report.json`'s `version`).
-pub const REPORT_VERSION: u32 = 3;
+pub const REPORT_VERSION: u32 = 4;
+
+/// The frame curves and points are written in, for captures in their own world frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OutputFrame {
+    /// The capture's own world frame (the transform is in `report.json`).
+    #[default]
+    Capture,
+    /// The frame the field was trained in: the region of interest in the unit cube.
+    Normalized,
+}
 
 /// The hidden file in the staging folder that holds the resumable training state.
 const STATE_FILE: &str = ".train-state";
@@ -114,6 +125,12 @@ pub struct ReconstructConfig {
     /// Continue a killed run into the same output folder from its last saved training
     /// state (a fresh run when there is none).
     pub resume: bool,
+    /// A capture's region of interest in its own frame (default: found by the loader).
+    #[serde(default)]
+    pub bbox: Option<nef_geometry::Aabb>,
+    /// The frame of the written curves and points (captures in their own frame only).
+    #[serde(default)]
+    pub frame: OutputFrame,
 }
 
 impl Default for ReconstructConfig {
@@ -133,6 +150,8 @@ impl Default for ReconstructConfig {
             keep_field: false,
             strict: false,
             resume: false,
+            bbox: None,
+            frame: OutputFrame::Capture,
         }
     }
 }
@@ -234,6 +253,10 @@ pub struct ReconstructReport {
     pub edge_maps: EdgeOrigin,
     /// The views left out, each with the reason (a file that cannot be read, a bad pose).
     pub skipped_views: Vec<SkippedView>,
+    /// For a capture in its own frame: its region of interest and the map into the
+    /// training frame (`null` when the scene's frame is the training frame).
+    #[serde(default)]
+    pub capture: Option<nef_data::CaptureFrame>,
     /// Whether training continued a killed run's saved state.
     pub resumed: bool,
     /// Time per stage.
@@ -311,14 +334,20 @@ pub fn reconstruct_with(
     let curves = run.stage(Stage::Fit, "fitting".into(), |p| {
         fit(fitter, &extraction, p)
     })?;
+    // Scored and written in the output frame; previews are drawn in the training frame.
+    let to_output = output_map(&scene, cfg.frame);
+    let out_curves = match &to_output {
+        Some(s) => curves.map_points(|p| s.apply(p)),
+        None => curves.clone(),
+    };
     let gt_dir = cfg.gt_dir.clone().unwrap_or_else(|| scene.gt_dir());
     let (metrics, metrics_reason) = run.stage(
         Stage::Evaluate,
         format!("scoring against {}", gt_dir.display()),
-        |_| Ok(evaluate(&curves, &gt_dir, cfg)),
+        |_| Ok(evaluate(&out_curves, &gt_dir, cfg)),
     )?;
     run.stage(Stage::Write, "writing curves and previews".into(), |_| {
-        write_outputs(&scene, &curves, cfg, &staging)
+        write_outputs(&scene, &curves, &out_curves, cfg, &staging)
     })?;
     let kinds = curves.count_by_kind();
     let mut seconds = run.seconds;
@@ -330,6 +359,7 @@ pub fn reconstruct_with(
         settings: cfg.clone(),
         edge_maps: scene.edge_origin,
         skipped_views: scene.skipped.clone(),
+        capture: scene.capture,
         resumed,
         seconds,
         counts: Counts {
@@ -401,6 +431,7 @@ fn load(scene_dir: &Path, cfg: &ReconstructConfig) -> Result<Scene, PipelineErro
             edges: cfg.edges,
             load_alpha: cfg.silhouette_filter.is_some_and(|f| f.uses_masks()),
             strict: cfg.strict,
+            bbox: cfg.bbox,
             ..LoadOptions::default()
         },
     )?;
@@ -459,9 +490,15 @@ fn extract(
         Some(f) => f.apply(scene, &mut extraction.cloud),
         None => 0,
     };
+    let mut cloud = extraction.cloud.clone();
+    if let Some(s) = output_map(scene, cfg.frame) {
+        for p in &mut cloud.points {
+            *p = s.apply(p);
+        }
+    }
     nef_cloud::write_ply(
         staging.path("points.ply"),
-        &extraction.cloud,
+        &cloud,
         nef_cloud::Frame::World,
         nef_cloud::PlyEncoding::BinaryLittleEndian,
     )?;
@@ -559,15 +596,25 @@ fn check_training_memory(
     Ok(())
 }
 
-/// Write: the curves (JSON, OBJ) and the previews.
+/// The map from the training frame to the output frame, when they differ.
+fn output_map(scene: &Scene, frame: OutputFrame) -> Option<nef_geometry::Similarity> {
+    match (frame, &scene.capture) {
+        (OutputFrame::Capture, Some(c)) => Some(c.to_train.inverse()),
+        _ => None,
+    }
+}
+
+/// Write: the curves (JSON, OBJ; `out_curves`, in the output frame) and the previews
+/// (`curves`, in the training frame of the views' cameras).
 fn write_outputs(
     scene: &Scene,
     curves: &CurveSet,
+    out_curves: &CurveSet,
     cfg: &ReconstructConfig,
     staging: &StagedDir,
 ) -> Result<(), PipelineError> {
-    curves.write_json(staging.path("curves.json"))?;
-    curves.write_obj(staging.path("curves.obj"), 100)?;
+    out_curves.write_json(staging.path("curves.json"))?;
+    out_curves.write_obj(staging.path("curves.obj"), 100)?;
     let n = cfg.previews.min(scene.views.len());
     for k in 0..n {
         let v = &scene.views[k * scene.views.len() / n.max(1)];
@@ -642,6 +689,23 @@ mod tests {
         let (m, why) = evaluate(&curves, &gt, &cfg);
         assert!(why.is_none());
         assert!(m.unwrap().nef.unwrap().fscore > 0.99);
+    }
+
+    #[test]
+    fn outputs_of_a_capture_go_back_to_its_frame_unless_asked_otherwise() {
+        let mut scene = nef_render::synthetic::wire_cube_scene(2, 16).unwrap();
+        assert!(output_map(&scene, OutputFrame::Capture).is_none());
+        let to_train =
+            nef_geometry::Similarity::new(0.5, nef_geometry::Vector3::new(0.1, 0.2, 0.3)).unwrap();
+        scene.capture = Some(nef_data::CaptureFrame {
+            to_train,
+            roi: scene.bounds,
+            roi_source: nef_data::RoiSource::Bbox,
+        });
+        let back = output_map(&scene, OutputFrame::Capture).unwrap();
+        let p = Point3::new(0.6, 0.1, 0.9);
+        assert!((to_train.apply(&back.apply(&p)) - p).norm() < 1e-12);
+        assert!(output_map(&scene, OutputFrame::Normalized).is_none());
     }
 
     #[test]

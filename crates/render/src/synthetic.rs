@@ -64,6 +64,7 @@ pub fn wire_cube_scene(n_views: usize, size: u32) -> Result<Scene, RenderError> 
         near: 2.0,
         far: 6.0,
         world_to_gt: None,
+        capture: None,
         skipped: Vec::new(),
     })
 }

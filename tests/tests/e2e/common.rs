@@ -23,6 +23,19 @@ pub fn abc_object(id: &str) -> Option<PathBuf> {
     }
 }
 
+/// A case under `NEF_DATA/real`, or `None` (with a printed notice) when the variable is
+/// unset.
+pub fn real_case(name: &str) -> Option<PathBuf> {
+    let root = std::env::var_os("NEF_DATA")?;
+    let dir = PathBuf::from(root).join("real").join(name);
+    assert!(
+        dir.is_dir(),
+        "NEF_DATA is set but {} does not exist",
+        dir.display()
+    );
+    Some(dir)
+}
+
 /// Asserts `|a - b| <= tol` with a readable message.
 pub fn close(what: &str, a: f64, b: f64, tol: f64) {
     assert!(

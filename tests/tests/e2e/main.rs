@@ -5,6 +5,7 @@
 
 mod common;
 
+mod capture_synthetic;
 mod cloud_real;
 mod curves_real;
 mod data_real;

@@ -46,3 +46,45 @@ fn default_reconstruction_beats_the_original_curves() {
     assert!(strict.fscore(0.005).unwrap() > 18.81);
     assert!(strict.fscore(0.01).unwrap() > 65.88);
 }
+
+/// The same object as opaque photographs with a COLMAP model and nothing else: the curves,
+/// written in the capture's frame, still beat the original NEF's curves from its renders and
+/// PiDiNet maps on both protocols.
+#[test]
+#[cfg_attr(not(nef_data), ignore = "needs NEF_DATA (the shared real data)")]
+fn the_nut_from_photographs_beats_the_original_curves() {
+    let Some(dir) = common::real_case("abc-00000006-colmap") else {
+        eprintln!("NEF_DATA is not set: skipping this test on the real data");
+        return;
+    };
+    let out = tempfile::tempdir().unwrap();
+    let mut cfg = ReconstructConfig {
+        previews: 1,
+        ..ReconstructConfig::default()
+    };
+    cfg.train.chunks = 2;
+    let report = reconstruct(&dir, &out.path().join("r"), &cfg, &mut |_| {}).unwrap();
+    assert_eq!(report.edge_maps, EdgeOrigin::DetectedPhoto);
+    let frame = report
+        .capture
+        .expect("a COLMAP capture has a capture frame");
+    assert_eq!(frame.roi_source, nef_data::RoiSource::EdgeHull);
+    let m = report.metrics.expect("the capture has ground truth");
+    let (nef, strict) = (m.nef.unwrap(), m.strict.unwrap());
+    eprintln!(
+        "photographs: {} curves: NEF CD {:.6} F {:.4}; strict acc {:.3} comp {:.3} F {:.2} / {:.2}",
+        report.counts.curves,
+        nef.chamfer,
+        nef.fscore,
+        strict.accuracy,
+        strict.completeness,
+        strict.fscore(0.005).unwrap(),
+        strict.fscore(0.01).unwrap()
+    );
+    // Measured in release with seed 0: CD 0.008677, F 0.9905, acc 1.595, comp 3.448,
+    // F 90.67 / 96.81.
+    assert!(nef.chamfer < 0.018396, "CD {}", nef.chamfer);
+    assert!(strict.accuracy < 8.299 && strict.completeness < 8.453);
+    assert!(strict.fscore(0.005).unwrap() > 18.81);
+    assert!(strict.fscore(0.01).unwrap() > 65.88);
+}

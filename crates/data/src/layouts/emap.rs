@@ -136,5 +136,6 @@ pub(crate) fn parse(root: &Path, opts: &LoadOptions) -> Result<Parsed, DataError
         near,
         far,
         world_to_gt,
+        capture: None,
     })
 }

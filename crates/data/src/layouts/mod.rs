@@ -8,6 +8,7 @@ use crate::DataError;
 use crate::frames::Parsed;
 use crate::options::LoadOptions;
 
+pub(crate) mod colmap;
 pub(crate) mod emap;
 pub mod nerf;
 
@@ -18,6 +19,8 @@ pub enum Layout {
     NerfBlender,
     /// EMAP: `meta_data.json`, OpenCV camera-to-world, `color/` and `edge_*/` folders.
     Emap,
+    /// COLMAP: a sparse model (text or binary) and `images/`, in the capture's own frame.
+    Colmap,
 }
 
 /// A layout reader: how to recognise its folders and read their camera file.
@@ -39,6 +42,11 @@ const READERS: &[Reader] = &[
         layout: Layout::Emap,
         detect: emap::detect,
         parse: emap::parse,
+    },
+    Reader {
+        layout: Layout::Colmap,
+        detect: colmap::detect,
+        parse: colmap::parse,
     },
 ];
 

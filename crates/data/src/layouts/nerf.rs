@@ -97,6 +97,7 @@ pub(crate) fn parse(root: &Path, opts: &LoadOptions) -> Result<Parsed, DataError
         near,
         far,
         world_to_gt: None,
+        capture: None,
     })
 }
 

@@ -1,0 +1,279 @@
+//! A generated scene rewritten as a photo capture: opaque photographs over a random
+//! background, a COLMAP model in a world frame of its own, ground truth in that frame.
+
+use std::path::Path;
+
+use image::{ImageBuffer, Rgb};
+use nef_data::colmap::{CameraModel, ColmapCamera, ColmapImage, ColmapModel, Distortion};
+use nef_geometry::Similarity;
+use rayon::prelude::*;
+
+use crate::generate::{image_err, make_temp_dir, mkdir, swap_into_place};
+use crate::radiance::SplitMix64;
+use crate::{GeneratedScene, SynthError};
+
+/// How to write a capture.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CaptureOptions {
+    /// The COLMAP model as text (`.txt`) or binary (`.bin`).
+    pub binary: bool,
+    /// Lens distortion the photographs are taken through (an OPENCV camera), or none (a
+    /// PINHOLE camera).
+    pub distortion: Option<Distortion>,
+    /// The scene's world frame to the capture's: the model's poses and `gt/curves.json`
+    /// are in the capture's frame.
+    pub to_capture: Similarity,
+    /// Standard deviation of the per-pixel noise, in colour units.
+    pub noise: f32,
+    /// Seeds the backgrounds and the noise.
+    pub seed: u64,
+}
+
+impl Default for CaptureOptions {
+    /// Text model, no distortion, the world scaled by 2.5 and moved, noise 0.01.
+    fn default() -> Self {
+        Self {
+            binary: false,
+            distortion: None,
+            to_capture: Similarity {
+                scale: 2.5,
+                offset: nalgebra::Vector3::new(3.0, -1.0, 0.5),
+            },
+            noise: 0.01,
+            seed: 0,
+        }
+    }
+}
+
+/// Writes the training views of `scene` as a COLMAP capture into `out` (atomically):
+/// `images/NNN.png` (each render over a smooth random background of two colours, plus
+/// Gaussian noise, through the lens when there is distortion), `sparse/0/` (one camera;
+/// `points3D` empty) and `gt/curves.json` (the exact curves in the capture's frame).
+pub fn write_colmap_capture(
+    scene: &GeneratedScene,
+    out: &Path,
+    opts: &CaptureOptions,
+) -> Result<(), SynthError> {
+    let tmp = make_temp_dir(out)?;
+    let r = write_into(scene, &tmp, opts).and_then(|()| swap_into_place(&tmp, out));
+    if r.is_err() {
+        let _ = std::fs::remove_dir_all(&tmp);
+    }
+    r
+}
+
+fn write_into(scene: &GeneratedScene, dir: &Path, opts: &CaptureOptions) -> Result<(), SynthError> {
+    let images = dir.join("images");
+    let model_dir = dir.join("sparse").join("0");
+    mkdir(&images)?;
+    mkdir(&model_dir)?;
+    mkdir(&dir.join("gt"))?;
+    let Some(first) = scene.train_cameras.first() else {
+        return Err(SynthError::BadOptions {
+            detail: "the scene has no training views".into(),
+        });
+    };
+    let k = first.intrinsics;
+    let d = opts.distortion.unwrap_or_default();
+    scene.train_cameras.par_iter().enumerate().try_for_each(
+        |(i, _)| -> Result<(), SynthError> {
+            let src = scene.dir.join("train_img").join(format!("{i}_colors.png"));
+            let img = nef_data::load_rgb(&src).map_err(|e| image_err(&src, e))?;
+            let mut rng = SplitMix64(opts.seed.wrapping_mul(1_000_003).wrapping_add(i as u64));
+            let (c0, c1): ([f64; 3], [f64; 3]) = (
+                std::array::from_fn(|_| rng.uniform(0.15, 0.85)),
+                std::array::from_fn(|_| rng.uniform(0.15, 0.85)),
+            );
+            let angle = rng.uniform(0.0, std::f64::consts::TAU);
+            let (w, h) = (img.width, img.height);
+            let mut bytes = vec![0u8; (w * h * 3) as usize];
+            for (p, px) in bytes.chunks_exact_mut(3).enumerate() {
+                let (u, v) = ((p as u32 % w) as f64 + 0.5, (p as u32 / w) as f64 + 0.5);
+                // Where the pinhole render saw what this (distorted) pixel sees.
+                let (x, y) = ((u - k.cx) / k.fx, (v - k.cy) / k.fy);
+                let (ux, uy) = d.undistort(x, y).unwrap_or((x, y));
+                let (su, sv) = (ux * k.fx + k.cx, uy * k.fy + k.cy);
+                let s = sample(&img, su, sv);
+                let t = 0.5
+                    + 0.5
+                        * ((su / f64::from(w) - 0.5) * angle.cos()
+                            + (sv / f64::from(h) - 0.5) * angle.sin());
+                for (c, o) in px.iter_mut().enumerate() {
+                    let bg = c0[c] + (c1[c] - c0[c]) * t.clamp(0.0, 1.0);
+                    let a = f64::from(s[3]);
+                    let n = f64::from(opts.noise) * gauss(&mut rng);
+                    let val = a * f64::from(s[c]) + (1.0 - a) * bg + n;
+                    *o = (val.clamp(0.0, 1.0) * 255.0).round() as u8;
+                }
+            }
+            let p = images.join(format!("{i:03}.png"));
+            ImageBuffer::<Rgb<u8>, _>::from_raw(w, h, bytes)
+                .ok_or_else(|| image_err(&p, "buffer size mismatch"))?
+                .save(&p)
+                .map_err(|e| image_err(&p, e))
+        },
+    )?;
+    let (model, params) = match opts.distortion {
+        None => (CameraModel::Pinhole, vec![k.fx, k.fy, k.cx, k.cy]),
+        Some(d) => (
+            CameraModel::OpenCv,
+            vec![k.fx, k.fy, k.cx, k.cy, d.k1, d.k2, d.p1, d.p2],
+        ),
+    };
+    let mut colmap = ColmapModel {
+        cameras: vec![ColmapCamera {
+            id: 1,
+            model,
+            width: k.width,
+            height: k.height,
+            params,
+        }],
+        images: Vec::new(),
+        points: Vec::new(),
+    };
+    for (i, cam) in scene.train_cameras.iter().enumerate() {
+        let pose = opts.to_capture.apply_pose(&cam.pose)?;
+        colmap.images.push(ColmapImage::from_pose(
+            i as u32 + 1,
+            1,
+            format!("{i:03}.png"),
+            &pose,
+        ));
+    }
+    let written = if opts.binary {
+        colmap.write_binary(&model_dir)
+    } else {
+        colmap.write_text(&model_dir)
+    };
+    written.map_err(|e| SynthError::Parse {
+        path: model_dir.clone(),
+        detail: e.to_string(),
+    })?;
+    let s = opts.to_capture;
+    scene
+        .object
+        .curves
+        .map_points(|p| s.apply(p))
+        .write_json(dir.join("gt").join("curves.json"))?;
+    Ok(())
+}
+
+/// Bilinear RGBA at continuous coordinates; transparent outside.
+fn sample(img: &nef_data::RgbImage, u: f64, v: f64) -> [f32; 4] {
+    let (x, y) = (u - 0.5, v - 0.5);
+    let (x0, y0) = (x.floor(), y.floor());
+    let (fx, fy) = ((x - x0) as f32, (y - y0) as f32);
+    let at = |i: f64, j: f64| {
+        if i < 0.0 || j < 0.0 {
+            [0.0; 4]
+        } else {
+            img.get(i as u32, j as u32)
+        }
+    };
+    let (a, b, c, d) = (
+        at(x0, y0),
+        at(x0 + 1.0, y0),
+        at(x0, y0 + 1.0),
+        at(x0 + 1.0, y0 + 1.0),
+    );
+    std::array::from_fn(|k| {
+        (a[k] * (1.0 - fx) + b[k] * fx) * (1.0 - fy) + (c[k] * (1.0 - fx) + d[k] * fx) * fy
+    })
+}
+
+/// A standard normal draw (sum of 12 uniforms less 6).
+fn gauss(rng: &mut SplitMix64) -> f64 {
+    (0..12).map(|_| rng.uniform(0.0, 1.0)).sum::<f64>() - 6.0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{RenderOptions, builtin_objects, generate};
+    use nef_data::{EdgeOrigin, Layout, LoadOptions, RoiSource, load_scene};
+
+    fn box_scene(dir: &Path) -> GeneratedScene {
+        let spec = builtin_objects()
+            .into_iter()
+            .find(|o| o.name == "box")
+            .unwrap();
+        generate(&spec, &RenderOptions::small(64, 10), &dir.join("box")).unwrap()
+    }
+
+    #[test]
+    fn a_capture_loads_with_the_renderers_rays_in_either_form_and_with_a_lens() {
+        let d = tempfile::tempdir().unwrap();
+        let scene = box_scene(d.path());
+        let lens = Distortion {
+            k1: -0.08,
+            k2: 0.01,
+            p1: 5e-4,
+            p2: -5e-4,
+        };
+        let mut colours = Vec::new();
+        for (binary, distortion) in [(false, None), (true, Some(lens))] {
+            let opts = CaptureOptions {
+                binary,
+                distortion,
+                noise: 0.0,
+                ..CaptureOptions::default()
+            };
+            let out = d.path().join(format!("capture-{binary}"));
+            write_colmap_capture(&scene, &out, &opts).unwrap();
+            let loaded = load_scene(
+                &out,
+                &LoadOptions {
+                    load_rgb: true,
+                    edges: nef_data::EdgeMaps::Auto(nef_data::EdgeDetector::default()),
+                    ..LoadOptions::default()
+                },
+            )
+            .unwrap();
+            assert_eq!(loaded.layout, Layout::Colmap);
+            assert_eq!(loaded.edge_origin, EdgeOrigin::DetectedPhoto);
+            assert_eq!(loaded.views.len(), 10);
+            let capture = loaded.capture.unwrap();
+            assert_eq!(capture.roi_source, RoiSource::EdgeHull);
+            // Every pixel's ray is the renderer's, carried into the training frame.
+            for (view, cam) in loaded.views.iter().zip(&scene.train_cameras) {
+                let pose = capture
+                    .to_train
+                    .apply_pose(&opts.to_capture.apply_pose(&cam.pose).unwrap())
+                    .unwrap();
+                let want = nef_geometry::Camera::new(cam.intrinsics, pose);
+                for (i, j) in [(0, 0), (63, 0), (17, 40), (63, 63)] {
+                    let (a, b) = (view.camera.ray(i, j), want.ray(i, j));
+                    assert!((a.origin - b.origin).norm() < 1e-9, "{binary} ({i}, {j})");
+                    assert!((a.dir - b.dir).norm() < 1e-9, "{binary} ({i}, {j})");
+                }
+            }
+            // The region of interest holds the object's curves (in the capture's frame).
+            let grow = 0.05 * (capture.roi.max - capture.roi.min).max();
+            for c in &scene.object.curves.curves {
+                for p in c.sample_uniform_t(16) {
+                    let q = opts.to_capture.apply(&p);
+                    assert!(
+                        (0..3).all(|a| q[a] > capture.roi.min[a] - grow
+                            && q[a] < capture.roi.max[a] + grow),
+                        "{q:?} outside {:?}",
+                        capture.roi
+                    );
+                }
+            }
+            colours.push(loaded.views[3].rgb.clone().unwrap());
+        }
+        // Undistorted, the photograph through the lens is the pinhole one again (inside
+        // a margin, where the lens saw beyond the pinhole frame).
+        let (a, b) = (&colours[0], &colours[1]);
+        let mut diff = 0.0;
+        let mut n = 0.0;
+        for j in 8..56u32 {
+            for i in 8..56u32 {
+                let (p, q) = (a.get(i, j), b.get(i, j));
+                diff += (0..3).map(|c| f64::from((p[c] - q[c]).abs())).sum::<f64>() / 3.0;
+                n += 1.0;
+            }
+        }
+        assert!(diff / n < 0.02, "mean difference {}", diff / n);
+    }
+}

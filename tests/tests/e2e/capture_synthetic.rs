@@ -1,0 +1,78 @@
+//! A photo capture end to end: a nef-synth object as opaque photographs through a lens, a
+//! COLMAP model in a world frame of its own; the curves come back in that frame.
+
+use nef_curves::CurveSet;
+use nef_data::colmap::Distortion;
+use nef_eval::{GroundTruth, Protocols, evaluate_curves};
+use nef_pipeline::{ReconstructConfig, ReconstructReport, reconstruct};
+use nef_synth::{CaptureOptions, RenderOptions, builtin_objects, generate, write_colmap_capture};
+
+#[test]
+fn a_colmap_capture_of_photographs_reconstructs_in_its_own_frame() {
+    let d = tempfile::tempdir().unwrap();
+    let spec = builtin_objects()
+        .into_iter()
+        .find(|o| o.name == "box")
+        .unwrap();
+    let scene = generate(&spec, &RenderOptions::small(160, 24), &d.path().join("box")).unwrap();
+    let opts = CaptureOptions {
+        binary: true,
+        distortion: Some(Distortion {
+            k1: -0.05,
+            k2: 0.0,
+            p1: 2e-4,
+            p2: 0.0,
+        }),
+        ..CaptureOptions::default()
+    };
+    let capture = d.path().join("capture");
+    write_colmap_capture(&scene, &capture, &opts).unwrap();
+    let mut cfg = ReconstructConfig {
+        resolution: None,
+        previews: 1,
+        preview_size: 128,
+        ..ReconstructConfig::default()
+    };
+    cfg.train.steps = Some(400);
+    cfg.train.batch_rays = 2048;
+    cfg.train.upsample = vec![(0.3, 128)];
+    cfg.train.chunks = 2;
+    cfg.extract.resolution = 128;
+    let out = d.path().join("out");
+    let report = reconstruct(&capture, &out, &cfg, &mut |_| {}).unwrap();
+    assert_eq!(report.edge_maps, nef_data::EdgeOrigin::DetectedPhoto);
+    let frame = report.capture.expect("a capture frame");
+    assert_eq!(frame.roi_source, nef_data::RoiSource::EdgeHull);
+    // The report's metrics are against gt/curves.json, written in the capture's frame.
+    assert!(report.metrics.is_some(), "{:?}", report.metrics_reason);
+    let rep = ReconstructReport::read(out.join("report.json")).unwrap();
+    assert_eq!(rep.capture, Some(frame));
+    // Back in the object's own frame the box's edges score as from renders.
+    let curves = CurveSet::read_json(out.join("curves.json")).unwrap();
+    let back = opts.to_capture.inverse();
+    let world = curves.map_points(|p| back.apply(p));
+    let gt = GroundTruth::from_curves(&scene.object.curves);
+    let e = evaluate_curves(&world, &gt, Protocols::Both);
+    let (nef, strict) = (e.nef.unwrap(), e.strict.unwrap());
+    eprintln!(
+        "box capture: {} curves, NEF CD {:.4} F {:.3}; strict acc {:.2} comp {:.2} F@0.01 {:.1}",
+        curves.len(),
+        nef.chamfer,
+        nef.fscore,
+        strict.accuracy,
+        strict.completeness,
+        strict.fscore(0.01).unwrap()
+    );
+    assert!(nef.fscore > 0.95, "NEF {nef:?}");
+    assert!(strict.fscore(0.01).unwrap() > 85.0);
+    // The points are in the capture's frame too.
+    let cloud = nef_cloud::read_ply(out.join("points.ply"), nef_cloud::Frame::World).unwrap();
+    let grow = 0.1 * (frame.roi.max - frame.roi.min).max();
+    assert!(
+        cloud
+            .points
+            .iter()
+            .all(|p| (0..3)
+                .all(|a| p[a] > frame.roi.min[a] - grow && p[a] < frame.roi.max[a] + grow))
+    );
+}
