@@ -25,8 +25,8 @@ pub enum DataError {
     /// The folder holds neither layout's camera file.
     #[error(
         "{}: not a scene folder: it has neither transforms_train.json (NeRF/Blender layout), \
-         meta_data.json (EMAP layout) nor a COLMAP model with images/ (sparse/0/cameras.txt \
-         or .bin)",
+         meta_data.json (EMAP layout), a COLMAP model with images/ (sparse/0/cameras.txt \
+         or .bin) nor cameras/*.projmatrix with images/",
         .dir.display()
     )]
     UnknownLayout {

@@ -109,7 +109,7 @@ pub(crate) enum CameraSpec {
     },
     /// A pinhole camera of the image's stated size with lens distortion: the images are
     /// resampled onto the pinhole camera when loaded.
-    Distorted {
+    Calibrated {
         intrinsics: nef_geometry::Intrinsics,
         distortion: crate::colmap::Distortion,
     },

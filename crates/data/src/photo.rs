@@ -32,12 +32,20 @@ pub struct PhotoEdgeDetector {
     pub low: f32,
     /// The least noise level, in colour units (noise-free images).
     pub noise_floor: f32,
+    /// Edges (8-connected runs of edge pixels) shorter than this many pixels are dropped:
+    /// noise makes short specks, true edges run on.
+    pub min_length: u32,
     /// Gain after the final 3x3 blur (2 makes a one-pixel line through pixel centres peak
     /// at 1; a line between two centres peaks at 3/8 of the gain).
     pub gain: f32,
 }
 
 impl Default for PhotoEdgeDetector {
+    /// Measured on three photo captures of ABC objects (00000006 as shipped, 00000006 and
+    /// 00000325 with stronger noise): 5 and 2.5 noise levels with 20-pixel edges gave the
+    /// best mean and the best worst strict F@0.005 of the five settings tried (4 / 2 / 0,
+    /// 4 / 2 / 20, 5 / 2 / 10, 5 / 2.5 / 0; docs/benchmarks.md). Pure Gaussian noise passes
+    /// 5 levels at about 3e-8 of the pixels.
     fn default() -> Self {
         Self {
             sigma: 1.0,
@@ -45,12 +53,13 @@ impl Default for PhotoEdgeDetector {
             high: 5.0,
             low: 2.5,
             noise_floor: 0.002,
+            min_length: 20,
             gain: 2.5,
         }
     }
 }
 
-/// Soft edge map in `[0, 1]` of a photograph (its alpha is ignored): the edge pixels of
+/// Soft edge map in `[0, 1]` of a photograph (composited on black where it has alpha): the edge pixels of
 /// [`PhotoEdgeDetector`], one pixel wide, blurred by `[1 2 1]` and scaled by the gain.
 ///
 /// ```
@@ -126,8 +135,10 @@ fn edge_field(
     if w < 3 || h < 3 || img.data.len() != w * h {
         return None;
     }
+    // Over black where there is transparency (a render's empty pixels hold any colour);
+    // photographs are opaque.
     let planes: Vec<Vec<f32>> = (0..3)
-        .map(|c| img.data.iter().map(|p| p[c]).collect())
+        .map(|c| img.data.iter().map(|p| p[c] * p[3]).collect())
         .collect();
     // Per pixel: the best scale's SNR and its gradient direction.
     let mut snr = vec![0.0f32; w * h];
@@ -146,7 +157,9 @@ fn edge_field(
         sigma *= 2.0;
     }
     let thin = non_maximum_suppression(&snr, &dir, w, h);
-    Some((hysteresis(&thin, w, h, det.low, det.high), snr, dir))
+    let mut edges = hysteresis(&thin, w, h, det.low, det.high);
+    drop_short(&mut edges, w, h, det.min_length as usize);
+    Some((edges, snr, dir))
 }
 
 /// Bilinear sample of a row-major plane at pixel-index coordinates, clamped to the image.
@@ -307,6 +320,47 @@ fn hysteresis(thin: &[f32], w: usize, h: usize, low: f32, high: f32) -> Vec<bool
     out
 }
 
+/// Clears the 8-connected groups of edge pixels with fewer than `min` pixels.
+fn drop_short(edges: &mut [bool], w: usize, h: usize, min: usize) {
+    if min <= 1 {
+        return;
+    }
+    let mut seen = vec![false; w * h];
+    let mut group = Vec::new();
+    for start in 0..w * h {
+        if !edges[start] || seen[start] {
+            continue;
+        }
+        group.clear();
+        group.push(start);
+        seen[start] = true;
+        let mut at = 0;
+        while at < group.len() {
+            let k = group[at];
+            at += 1;
+            let (i, j) = ((k % w) as isize, (k / w) as isize);
+            for dj in -1..=1 {
+                for di in -1..=1 {
+                    let (x, y) = (i + di, j + dj);
+                    if x < 0 || y < 0 || x >= w as isize || y >= h as isize {
+                        continue;
+                    }
+                    let n = y as usize * w + x as usize;
+                    if edges[n] && !seen[n] {
+                        seen[n] = true;
+                        group.push(n);
+                    }
+                }
+            }
+        }
+        if group.len() < min {
+            for &k in &group {
+                edges[k] = false;
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -359,6 +413,21 @@ mod tests {
             assert!((60..=110).contains(&on), "seed {seed}: {on} outline pixels");
             assert!(off <= 2, "seed {seed}: {off} pixels off the outline");
         }
+    }
+
+    #[test]
+    fn short_specks_are_dropped_and_long_edges_kept() {
+        let (w, h) = (40, 30);
+        let mut e = vec![false; w * h];
+        for i in 2..30 {
+            e[10 * w + i] = true; // a 28-pixel line
+        }
+        for k in [20 * w + 5, 20 * w + 6, 21 * w + 7] {
+            e[k] = true; // a 3-pixel speck, 8-connected
+        }
+        drop_short(&mut e, w, h, 5);
+        assert_eq!(e.iter().filter(|&&b| b).count(), 28);
+        assert!(!e[20 * w + 5] && e[10 * w + 2]);
     }
 
     #[test]

@@ -376,7 +376,7 @@ fn edge_detector(frames: &[FrameSpec], opts: &LoadOptions) -> Result<Option<Dete
 /// A distorted camera's image resampled onto its pinhole camera (others unchanged).
 fn undistorted_rgb(f: &FrameSpec, img: RgbImage) -> RgbImage {
     match &f.camera {
-        CameraSpec::Distorted {
+        CameraSpec::Calibrated {
             intrinsics,
             distortion,
         } if !distortion.is_identity() => undistort_rgb(&img, intrinsics, distortion),
@@ -417,7 +417,7 @@ fn load_view(
         }
         None => {
             let mut e = load_edge_map(&f.edge_path)?;
-            if let CameraSpec::Distorted {
+            if let CameraSpec::Calibrated {
                 intrinsics,
                 distortion,
             } = &f.camera
@@ -465,7 +465,7 @@ fn load_view(
             }
             Intrinsics::from_opencv_matrix(&k, w, h).map_err(bad_k)?
         }
-        CameraSpec::Distorted { intrinsics, .. } => {
+        CameraSpec::Calibrated { intrinsics, .. } => {
             if (w, h) != (intrinsics.width, intrinsics.height) {
                 return Err(DataError::SizeMismatch {
                     path: edge_path_of(f, detector.is_some()),

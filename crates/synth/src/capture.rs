@@ -12,13 +12,24 @@ use crate::generate::{image_err, make_temp_dir, mkdir, swap_into_place};
 use crate::radiance::SplitMix64;
 use crate::{GeneratedScene, SynthError};
 
+/// The camera files of a capture.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CaptureLayout {
+    /// A COLMAP model in `sparse/0/` as text.
+    ColmapText,
+    /// A COLMAP model in `sparse/0/` as binary.
+    ColmapBinary,
+    /// `cameras/NNN.projmatrix` (no distortion).
+    ProjMatrix,
+}
+
 /// How to write a capture.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CaptureOptions {
-    /// The COLMAP model as text (`.txt`) or binary (`.bin`).
-    pub binary: bool,
+    /// The camera files.
+    pub layout: CaptureLayout,
     /// Lens distortion the photographs are taken through (an OPENCV camera), or none (a
-    /// PINHOLE camera).
+    /// PINHOLE camera). COLMAP only.
     pub distortion: Option<Distortion>,
     /// The scene's world frame to the capture's: the model's poses and `gt/curves.json`
     /// are in the capture's frame.
@@ -33,7 +44,7 @@ impl Default for CaptureOptions {
     /// Text model, no distortion, the world scaled by 2.5 and moved, noise 0.01.
     fn default() -> Self {
         Self {
-            binary: false,
+            layout: CaptureLayout::ColmapText,
             distortion: None,
             to_capture: Similarity {
                 scale: 2.5,
@@ -45,11 +56,12 @@ impl Default for CaptureOptions {
     }
 }
 
-/// Writes the training views of `scene` as a COLMAP capture into `out` (atomically):
+/// Writes the training views of `scene` as a photo capture into `out` (atomically):
 /// `images/NNN.png` (each render over a smooth random background of two colours, plus
-/// Gaussian noise, through the lens when there is distortion), `sparse/0/` (one camera;
-/// `points3D` empty) and `gt/curves.json` (the exact curves in the capture's frame).
-pub fn write_colmap_capture(
+/// Gaussian noise, through the lens when there is distortion), the cameras (`sparse/0/`
+/// with one camera and `points3D` empty, or `cameras/NNN.projmatrix`) and `gt/curves.json`
+/// (the exact curves in the capture's frame).
+pub fn write_capture(
     scene: &GeneratedScene,
     out: &Path,
     opts: &CaptureOptions,
@@ -64,10 +76,13 @@ pub fn write_colmap_capture(
 
 fn write_into(scene: &GeneratedScene, dir: &Path, opts: &CaptureOptions) -> Result<(), SynthError> {
     let images = dir.join("images");
-    let model_dir = dir.join("sparse").join("0");
     mkdir(&images)?;
-    mkdir(&model_dir)?;
     mkdir(&dir.join("gt"))?;
+    if opts.layout == CaptureLayout::ProjMatrix && opts.distortion.is_some() {
+        return Err(SynthError::BadOptions {
+            detail: "projection matrices carry no lens distortion".into(),
+        });
+    }
     let Some(first) = scene.train_cameras.first() else {
         return Err(SynthError::BadOptions {
             detail: "the scene has no training views".into(),
@@ -113,6 +128,51 @@ fn write_into(scene: &GeneratedScene, dir: &Path, opts: &CaptureOptions) -> Resu
                 .map_err(|e| image_err(&p, e))
         },
     )?;
+    if opts.layout == CaptureLayout::ProjMatrix {
+        let cams = dir.join("cameras");
+        mkdir(&cams)?;
+        for (i, cam) in scene.train_cameras.iter().enumerate() {
+            let pose = opts.to_capture.apply_pose(&cam.pose)?;
+            let r_wc = pose
+                .rotation_in(nef_geometry::Convention::OpenCv)
+                .transpose();
+            let t = -r_wc * pose.center().coords;
+            let kk = nalgebra::Matrix3::new(k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0);
+            let (m, v) = (kk * r_wc, kk * t);
+            let mut text = String::new();
+            for r in 0..3 {
+                text.push_str(&format!(
+                    "{:?} {:?} {:?} {:?}\n",
+                    m[(r, 0)],
+                    m[(r, 1)],
+                    m[(r, 2)],
+                    v[r]
+                ));
+            }
+            let p = cams.join(format!("{i:03}.projmatrix"));
+            nef_io::write_atomic(&p, |w| w.write_all(text.as_bytes()))?;
+        }
+    } else {
+        write_model(scene, dir, opts)?;
+    }
+    let s = opts.to_capture;
+    scene
+        .object
+        .curves
+        .map_points(|p| s.apply(p))
+        .write_json(dir.join("gt").join("curves.json"))?;
+    Ok(())
+}
+
+/// The COLMAP model of the capture.
+fn write_model(
+    scene: &GeneratedScene,
+    dir: &Path,
+    opts: &CaptureOptions,
+) -> Result<(), SynthError> {
+    let model_dir = dir.join("sparse").join("0");
+    mkdir(&model_dir)?;
+    let k = scene.train_cameras[0].intrinsics;
     let (model, params) = match opts.distortion {
         None => (CameraModel::Pinhole, vec![k.fx, k.fy, k.cx, k.cy]),
         Some(d) => (
@@ -140,7 +200,7 @@ fn write_into(scene: &GeneratedScene, dir: &Path, opts: &CaptureOptions) -> Resu
             &pose,
         ));
     }
-    let written = if opts.binary {
+    let written = if opts.layout == CaptureLayout::ColmapBinary {
         colmap.write_binary(&model_dir)
     } else {
         colmap.write_text(&model_dir)
@@ -148,14 +208,7 @@ fn write_into(scene: &GeneratedScene, dir: &Path, opts: &CaptureOptions) -> Resu
     written.map_err(|e| SynthError::Parse {
         path: model_dir.clone(),
         detail: e.to_string(),
-    })?;
-    let s = opts.to_capture;
-    scene
-        .object
-        .curves
-        .map_points(|p| s.apply(p))
-        .write_json(dir.join("gt").join("curves.json"))?;
-    Ok(())
+    })
 }
 
 /// Bilinear RGBA at continuous coordinates; transparent outside.
@@ -201,7 +254,7 @@ mod tests {
     }
 
     #[test]
-    fn a_capture_loads_with_the_renderers_rays_in_either_form_and_with_a_lens() {
+    fn a_capture_loads_with_the_renderers_rays_in_every_layout_and_with_a_lens() {
         let d = tempfile::tempdir().unwrap();
         let scene = box_scene(d.path());
         let lens = Distortion {
@@ -211,15 +264,20 @@ mod tests {
             p2: -5e-4,
         };
         let mut colours = Vec::new();
-        for (binary, distortion) in [(false, None), (true, Some(lens))] {
+        for (layout, distortion) in [
+            (CaptureLayout::ColmapText, None),
+            (CaptureLayout::ColmapBinary, Some(lens)),
+            (CaptureLayout::ProjMatrix, None),
+        ] {
+            let binary = format!("{layout:?}");
             let opts = CaptureOptions {
-                binary,
+                layout,
                 distortion,
                 noise: 0.0,
                 ..CaptureOptions::default()
             };
             let out = d.path().join(format!("capture-{binary}"));
-            write_colmap_capture(&scene, &out, &opts).unwrap();
+            write_capture(&scene, &out, &opts).unwrap();
             let loaded = load_scene(
                 &out,
                 &LoadOptions {
@@ -229,7 +287,12 @@ mod tests {
                 },
             )
             .unwrap();
-            assert_eq!(loaded.layout, Layout::Colmap);
+            let want_layout = if layout == CaptureLayout::ProjMatrix {
+                Layout::ProjMatrix
+            } else {
+                Layout::Colmap
+            };
+            assert_eq!(loaded.layout, want_layout);
             assert_eq!(loaded.edge_origin, EdgeOrigin::DetectedPhoto);
             assert_eq!(loaded.views.len(), 10);
             let capture = loaded.capture.unwrap();
@@ -264,6 +327,10 @@ mod tests {
         }
         // Undistorted, the photograph through the lens is the pinhole one again (inside
         // a margin, where the lens saw beyond the pinhole frame).
+        assert_eq!(
+            colours[0], colours[2],
+            "the same photographs in both layouts"
+        );
         let (a, b) = (&colours[0], &colours[1]);
         let mut diff = 0.0;
         let mut n = 0.0;

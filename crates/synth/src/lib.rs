@@ -15,7 +15,7 @@ mod spec;
 mod suite;
 
 pub use builtin::builtin_objects;
-pub use capture::{CaptureOptions, write_colmap_capture};
+pub use capture::{CaptureLayout, CaptureOptions, write_capture};
 pub use edges::{EdgeMode, detector_edge_map, ideal_edges};
 pub use error::SynthError;
 pub use generate::{

@@ -5,7 +5,7 @@ use nef_curves::CurveSet;
 use nef_data::colmap::Distortion;
 use nef_eval::{GroundTruth, Protocols, evaluate_curves};
 use nef_pipeline::{ReconstructConfig, ReconstructReport, reconstruct};
-use nef_synth::{CaptureOptions, RenderOptions, builtin_objects, generate, write_colmap_capture};
+use nef_synth::{CaptureOptions, RenderOptions, builtin_objects, generate, write_capture};
 
 #[test]
 fn a_colmap_capture_of_photographs_reconstructs_in_its_own_frame() {
@@ -16,7 +16,7 @@ fn a_colmap_capture_of_photographs_reconstructs_in_its_own_frame() {
         .unwrap();
     let scene = generate(&spec, &RenderOptions::small(160, 24), &d.path().join("box")).unwrap();
     let opts = CaptureOptions {
-        binary: true,
+        layout: nef_synth::CaptureLayout::ColmapBinary,
         distortion: Some(Distortion {
             k1: -0.05,
             k2: 0.0,
@@ -26,7 +26,7 @@ fn a_colmap_capture_of_photographs_reconstructs_in_its_own_frame() {
         ..CaptureOptions::default()
     };
     let capture = d.path().join("capture");
-    write_colmap_capture(&scene, &capture, &opts).unwrap();
+    write_capture(&scene, &capture, &opts).unwrap();
     let mut cfg = ReconstructConfig {
         resolution: None,
         previews: 1,

@@ -81,8 +81,8 @@ fn the_nut_from_photographs_beats_the_original_curves() {
         strict.fscore(0.005).unwrap(),
         strict.fscore(0.01).unwrap()
     );
-    // Measured in release with seed 0: CD 0.008677, F 0.9905, acc 1.595, comp 3.448,
-    // F 90.67 / 96.81.
+    // Measured in release with seed 0: CD 0.00912, F 0.9870, acc 1.668, comp 3.736,
+    // F 88.88 / 96.28.
     assert!(nef.chamfer < 0.018396, "CD {}", nef.chamfer);
     assert!(strict.accuracy < 8.299 && strict.completeness < 8.453);
     assert!(strict.fscore(0.005).unwrap() > 18.81);

@@ -75,7 +75,7 @@ pub(crate) fn parse(root: &Path, opts: &LoadOptions) -> Result<Parsed, DataError
                         edge_path: edge_path(root, &im.name),
                         rgb_path,
                         pose,
-                        camera: CameraSpec::Distorted {
+                        camera: CameraSpec::Calibrated {
                             intrinsics,
                             distortion,
                         },

@@ -11,6 +11,7 @@ use crate::options::LoadOptions;
 pub(crate) mod colmap;
 pub(crate) mod emap;
 pub mod nerf;
+pub(crate) mod projmatrix;
 
 /// On-disk scene layout.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -21,6 +22,9 @@ pub enum Layout {
     Emap,
     /// COLMAP: a sparse model (text or binary) and `images/`, in the capture's own frame.
     Colmap,
+    /// `cameras/*.projmatrix` (3x4 projection matrices) and `images/`, in the capture's own
+    /// frame.
+    ProjMatrix,
 }
 
 /// A layout reader: how to recognise its folders and read their camera file.
@@ -47,6 +51,11 @@ const READERS: &[Reader] = &[
         layout: Layout::Colmap,
         detect: colmap::detect,
         parse: colmap::parse,
+    },
+    Reader {
+        layout: Layout::ProjMatrix,
+        detect: projmatrix::detect,
+        parse: projmatrix::parse,
     },
 ];
 
