@@ -77,8 +77,9 @@ impl RunArgs {
 /// The scene to train on and how to read it.
 #[derive(Debug, Args)]
 pub struct SceneArgs {
-    /// Scene folder: ABC-NEF / NeRF layout, EMAP layout, or a COLMAP capture (a sparse
-    /// model in sparse/0, text or binary, with the photographs in images/).
+    /// Scene folder: ABC-NEF / NeRF layout, EMAP layout, a COLMAP capture (a sparse model
+    /// in sparse/0, text or binary, with the photographs in images/), or projection
+    /// matrices (cameras/*.projmatrix with images/).
     #[arg(long, value_name = "DIR")]
     pub scene: PathBuf,
     /// Width the edge maps are resized to for training.
@@ -90,8 +91,8 @@ pub struct SceneArgs {
     /// Fail when any view is unusable (unreadable image, bad pose) instead of skipping it.
     #[arg(long)]
     pub strict: bool,
-    /// A capture's region of interest in its own world frame (COLMAP); default: from the
-    /// sparse points, else the hull of the views' edges.
+    /// A capture's region of interest in its own world frame (COLMAP, projection
+    /// matrices); default: from the sparse points, else the hull of the views' edges.
     #[arg(long, value_name = "x0,y0,z0,x1,y1,z1", value_parser = crate::extract::parse_bounds)]
     pub bbox: Option<Aabb>,
 }

@@ -30,7 +30,8 @@ pub struct ReconstructArgs {
     /// Print report.json on stdout instead of a summary.
     #[arg(long)]
     pub json: bool,
-    /// Frame of the curves and points of a capture in its own frame (COLMAP): the
+    /// Frame of the curves and points of a capture in its own frame (COLMAP, projection
+    /// matrices): the
     /// capture's (default) or the normalised one the field was trained in.
     #[arg(long, value_enum, default_value_t = FrameArg::Capture)]
     pub frame: FrameArg,
