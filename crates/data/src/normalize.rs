@@ -21,7 +21,9 @@ use crate::scene::View;
 const HULL_EDGE_THRESHOLD: f32 = 0.3;
 /// Margin around each view's edge hull, as a share of the image's longer side.
 const HULL_PAD: f64 = 0.01;
-/// Cells per side of the grid the hull is cut on.
+/// Most cells per side of the grid the hull is cut on; fewer for small images (about one
+/// cell per 4 pixels of the larger image side, at least 16), where finer cells see nothing
+/// more.
 const HULL_GRID: usize = 96;
 /// Share of the views that see a cell that must show it inside their edge box.
 const HULL_AGREEMENT: f64 = 0.9;
@@ -238,20 +240,25 @@ fn edge_hull(views: &[View]) -> Result<Aabb, DataError> {
             edge_polygon(v).map(|p| RowSpans::new(&p, v.edge.height, pad))
         })
         .collect();
+    let side = views
+        .iter()
+        .map(|v| v.edge.width.max(v.edge.height) as usize)
+        .max()
+        .unwrap_or(0);
+    let n = (side / 4).clamp(16, HULL_GRID);
     let r = Vector3::repeat(radius);
-    let coarse = cut_hull(views, &hulls, &Aabb::new(centre - r, centre + r)?)
+    let coarse = cut_hull(views, &hulls, &Aabb::new(centre - r, centre + r)?, n)
         .ok_or_else(|| no_hull("the views share no common region"))?;
     // The coarse box, one coarse cell larger each side, cut again.
-    let grow = Vector3::repeat(2.0 * radius / HULL_GRID as f64);
+    let grow = Vector3::repeat(2.0 * radius / n as f64);
     let search = Aabb::new(coarse.min - grow, coarse.max + grow)?;
-    Ok(cut_hull(views, &hulls, &search).unwrap_or(coarse))
+    Ok(cut_hull(views, &hulls, &search, n).unwrap_or(coarse))
 }
 
-/// The bounding box (grown by one cell) of the cells of a `HULL_GRID^3` grid over `search`
+/// The bounding box (grown by one cell) of the cells of an `n^3` grid over `search`
 /// that at least half the views see and at least [`HULL_AGREEMENT`] of those show inside
 /// their edge hull; `None` when fewer than 8 cells are left.
-fn cut_hull(views: &[View], hulls: &[Option<RowSpans>], search: &Aabb) -> Option<Aabb> {
-    let n = HULL_GRID;
+fn cut_hull(views: &[View], hulls: &[Option<RowSpans>], search: &Aabb, n: usize) -> Option<Aabb> {
     let size = search.max - search.min;
     let cell = size / n as f64;
     let kept: Vec<Point3<f64>> = (0..n * n * n)

@@ -39,11 +39,17 @@ pub enum Target {
     TrainState,
     /// PNG images, through our edge-map and colour loaders (`image` underneath).
     Png,
+    /// A COLMAP text model's `images.txt`, through `load_scene` (photographs, edge hull).
+    ColmapText,
+    /// A COLMAP binary model's `cameras.bin`, through `load_scene`.
+    ColmapBinary,
+    /// A `.projmatrix` file, through `load_scene`.
+    ProjMatrix,
 }
 
 impl Target {
     /// Every target.
-    pub const ALL: [Target; 11] = [
+    pub const ALL: [Target; 14] = [
         Target::Ply,
         Target::Obj,
         Target::CurveJson,
@@ -55,6 +61,9 @@ impl Target {
         Target::Checkpoint,
         Target::TrainState,
         Target::Png,
+        Target::ColmapText,
+        Target::ColmapBinary,
+        Target::ProjMatrix,
     ];
 
     /// The target's name on the command line.
@@ -71,6 +80,9 @@ impl Target {
             Target::Checkpoint => "checkpoint",
             Target::TrainState => "train-state",
             Target::Png => "png",
+            Target::ColmapText => "colmap-text",
+            Target::ColmapBinary => "colmap-binary",
+            Target::ProjMatrix => "projmatrix",
         }
     }
 
@@ -130,7 +142,11 @@ impl Harness {
             Target::NefRecord => text().is_some_and(|t| {
                 CurveSet::from_nef_record_str(t, Frame::NefVoxel256, name).is_ok()
             }),
-            Target::Transforms | Target::MetaData => {
+            Target::Transforms
+            | Target::MetaData
+            | Target::ColmapText
+            | Target::ColmapBinary
+            | Target::ProjMatrix => {
                 let opts = nef_data::LoadOptions {
                     load_alpha: true,
                     edges: nef_data::EdgeMaps::Auto(nef_data::EdgeDetector::default()),

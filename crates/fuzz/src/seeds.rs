@@ -239,11 +239,103 @@ pub fn seeds(target: Target, data: Option<&Path>) -> Result<Vec<Vec<u8>>> {
             });
             out.push(png(g16.into())?);
         }
+        Target::ColmapText | Target::ColmapBinary | Target::ProjMatrix => {}
+    }
+    match target {
+        Target::ColmapText => {
+            if let Some(d) = data {
+                let text =
+                    String::from_utf8(read(d, "real/abc-00000006-colmap/sparse/0/images.txt")?)?;
+                out.push(head_lines(&text, 4 + 2 * FRAMES).into_bytes());
+            }
+            let dir = tempfile::tempdir()?;
+            ring_model()?.write_text(dir.path())?;
+            out.push(std::fs::read(dir.path().join("images.txt"))?);
+        }
+        Target::ColmapBinary => {
+            let dir = tempfile::tempdir()?;
+            let mut m = ring_model()?;
+            m.write_binary(dir.path())?;
+            out.push(std::fs::read(dir.path().join("cameras.bin"))?);
+            m.cameras[0].model = nef_data::colmap::CameraModel::OpenCv;
+            let f = m.cameras[0].params[0];
+            m.cameras[0].params = vec![f, f, 8.0, 8.0, -0.05, 0.01, 1e-3, 0.0];
+            m.write_binary(dir.path())?;
+            out.push(std::fs::read(dir.path().join("cameras.bin"))?);
+        }
+        Target::ProjMatrix => {
+            if let Some(d) = data {
+                out.push(read(
+                    d,
+                    "real/pavilion_chair/chair-sequence/cameras/001.projmatrix",
+                )?);
+            }
+            out.push(ring_projmatrix(1)?.into_bytes());
+        }
+        _ => {}
     }
     if out.is_empty() {
         bail!("no seed input for {}", target.name());
     }
     Ok(out)
+}
+
+/// The ring cameras of [`transforms`] (without data) as poses.
+fn ring_poses() -> Result<Vec<nef_geometry::Pose>> {
+    (0..FRAMES)
+        .map(|k| {
+            let a = k as f64 * 2.0;
+            let eye = Point3::new(0.5 + 4.0 * a.cos(), 0.5 + 4.0 * a.sin(), 1.5);
+            Ok(nef_geometry::Pose::look_at(
+                &eye,
+                &Point3::new(0.5, 0.5, 0.5),
+                &nef_geometry::Vector3::z(),
+            )?)
+        })
+        .collect()
+}
+
+/// Focal length of the scratch cameras at [`SIDE`] pixels.
+fn ring_focal() -> f64 {
+    0.5 * f64::from(SIDE) / (0.5 * 0.6911f64).tan()
+}
+
+/// A COLMAP model of the ring cameras: one PINHOLE camera, images `000.png`...
+fn ring_model() -> Result<nef_data::colmap::ColmapModel> {
+    use nef_data::colmap::{CameraModel, ColmapCamera, ColmapImage, ColmapModel};
+    let f = ring_focal();
+    let half = 0.5 * f64::from(SIDE);
+    Ok(ColmapModel {
+        cameras: vec![ColmapCamera {
+            id: 1,
+            model: CameraModel::Pinhole,
+            width: SIDE,
+            height: SIDE,
+            params: vec![f, f, half, half],
+        }],
+        images: ring_poses()?
+            .iter()
+            .enumerate()
+            .map(|(k, p)| ColmapImage::from_pose(k as u32 + 1, 1, format!("{k:03}.png"), p))
+            .collect(),
+        points: Vec::new(),
+    })
+}
+
+/// Ring camera `k` as `.projmatrix` text.
+fn ring_projmatrix(k: usize) -> Result<String> {
+    let poses = ring_poses()?;
+    let pose = poses.get(k).context("no such ring camera")?;
+    let r = pose
+        .rotation_in(nef_geometry::Convention::OpenCv)
+        .transpose();
+    let t = -r * pose.center().coords;
+    let (f, c) = (ring_focal(), 0.5 * f64::from(SIDE));
+    let kk = nef_geometry::Matrix3::new(f, 0.0, c, 0.0, f, c, 0.0, 0.0, 1.0);
+    let (m, v) = (kk * r, kk * t);
+    Ok((0..3)
+        .map(|i| format!("{} {} {} {}\n", m[(i, 0)], m[(i, 1)], m[(i, 2)], v[i]))
+        .collect())
 }
 
 /// Lines, a cubic, a polyline and junctions: every part of our curve JSON.
@@ -418,6 +510,18 @@ pub(crate) fn prepare_scratch(target: Target, dir: &Path, data: Option<&Path>) -
         })
         .into()
     };
+    // An opaque photograph: a bright square on a grey ground, moving with `k`.
+    let photo = |k: usize| -> image::DynamicImage {
+        image::RgbImage::from_fn(SIDE, SIDE, |i, j| {
+            let inside = (4 + k as u32..11 + k as u32).contains(&i) && (4..11).contains(&j);
+            image::Rgb(if inside {
+                [220, 200, 180]
+            } else {
+                [90, 100, 110]
+            })
+        })
+        .into()
+    };
     Ok(match target {
         Target::Transforms => {
             for k in 0..FRAMES {
@@ -449,6 +553,32 @@ pub(crate) fn prepare_scratch(target: Target, dir: &Path, data: Option<&Path>) -
                 std::fs::write(&yml, &f[0])?;
                 stats
             }
+        }
+        Target::ColmapText | Target::ColmapBinary => {
+            let model = dir.join("sparse/0");
+            std::fs::create_dir_all(&model)?;
+            for k in 0..FRAMES {
+                save(photo(k), dir.join(format!("images/{k:03}.png")))?;
+            }
+            let m = ring_model()?;
+            if target == Target::ColmapText {
+                m.write_text(&model)?;
+                model.join("images.txt")
+            } else {
+                m.write_binary(&model)?;
+                model.join("cameras.bin")
+            }
+        }
+        Target::ProjMatrix => {
+            std::fs::create_dir_all(dir.join("cameras"))?;
+            for k in 0..FRAMES {
+                save(photo(k), dir.join(format!("images/{k:03}.png")))?;
+                std::fs::write(
+                    dir.join(format!("cameras/{k:03}.projmatrix")),
+                    ring_projmatrix(k)?,
+                )?;
+            }
+            dir.join("cameras/001.projmatrix")
         }
         Target::Checkpoint => dir.join("field.nef"),
         Target::TrainState => dir.join("state"),

@@ -129,3 +129,15 @@ fn train_state() {
 fn png() {
     fuzz(Target::Png);
 }
+#[test]
+fn colmap_text() {
+    fuzz(Target::ColmapText);
+}
+#[test]
+fn colmap_binary() {
+    fuzz(Target::ColmapBinary);
+}
+#[test]
+fn projmatrix() {
+    fuzz(Target::ProjMatrix);
+}
