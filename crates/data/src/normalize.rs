@@ -22,7 +22,7 @@ const HULL_EDGE_THRESHOLD: f32 = 0.3;
 /// Margin around each view's edge hull, as a share of the image's longer side.
 const HULL_PAD: f64 = 0.01;
 /// Most cells per side of the grid the hull is cut on; fewer for small images (about one
-/// cell per 4 pixels of the larger image side, at least 16), where finer cells see nothing
+/// cell per 4 pixels of the larger image side, at least 32), where finer cells see nothing
 /// more.
 const HULL_GRID: usize = 96;
 /// Share of the views that see a cell that must show it inside their edge box.
@@ -245,7 +245,7 @@ fn edge_hull(views: &[View]) -> Result<Aabb, DataError> {
         .map(|v| v.edge.width.max(v.edge.height) as usize)
         .max()
         .unwrap_or(0);
-    let n = (side / 4).clamp(16, HULL_GRID);
+    let n = (side / 4).clamp(32, HULL_GRID);
     let r = Vector3::repeat(radius);
     let coarse = cut_hull(views, &hulls, &Aabb::new(centre - r, centre + r)?, n)
         .ok_or_else(|| no_hull("the views share no common region"))?;
