@@ -98,6 +98,17 @@ pub struct SceneArgs {
 }
 
 impl SceneArgs {
+    /// How to load the scene: at `--resolution`, with `--edges`, `--strict` and `--bbox`.
+    pub fn load_options(&self) -> nef_data::LoadOptions {
+        nef_data::LoadOptions {
+            resolution: Some(self.resolution),
+            edges: self.edges.maps(),
+            strict: self.strict,
+            bbox: self.bbox,
+            ..nef_data::LoadOptions::default()
+        }
+    }
+
     /// Checks what the user typed.
     pub fn validate(&self) -> Result<()> {
         if self.resolution == 0 {

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Args;
-use nef_data::{LoadOptions, load_scene};
+use nef_data::load_scene;
 
 use crate::common::SceneArgs;
 
@@ -19,14 +19,7 @@ pub struct EdgesArgs {
 
 pub fn run(args: &EdgesArgs) -> Result<()> {
     args.scene.validate()?;
-    let opts = LoadOptions {
-        resolution: Some(args.scene.resolution),
-        edges: args.scene.edges.maps(),
-        strict: args.scene.strict,
-        bbox: args.scene.bbox,
-        ..LoadOptions::default()
-    };
-    let scene = load_scene(&args.scene.scene, &opts)
+    let scene = load_scene(&args.scene.scene, &args.scene.load_options())
         .with_context(|| format!("loading the scene {}", args.scene.scene.display()))?;
     std::fs::create_dir_all(&args.output)
         .with_context(|| format!("creating {}", args.output.display()))?;

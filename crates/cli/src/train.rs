@@ -29,13 +29,7 @@ pub struct TrainArgs {
 
 pub fn run(args: &TrainArgs, quiet: bool) -> Result<()> {
     args.run.validate()?;
-    let opts = LoadOptions {
-        resolution: Some(args.run.scene.resolution),
-        edges: args.run.scene.edges.maps(),
-        strict: args.run.scene.strict,
-        bbox: args.run.scene.bbox,
-        ..LoadOptions::default()
-    };
+    let opts = args.run.scene.load_options();
     let scene = load_scene(&args.run.scene.scene, &opts)
         .with_context(|| format!("loading the scene {}", args.run.scene.scene.display()))?;
     scene.require_views(nef_data::MIN_VIEWS)?;

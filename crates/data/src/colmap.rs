@@ -324,27 +324,33 @@ pub enum ModelForm {
     Binary,
 }
 
-/// The model folder under a capture folder: `sparse/0`, `sparse`, or the folder itself,
-/// whichever holds `cameras.txt` or `cameras.bin` first.
-pub fn find_model_dir(root: &Path) -> Option<PathBuf> {
+impl ModelForm {
+    /// The file of `name` (`"cameras"`, `"images"` or `"points3D"`) in this form.
+    pub fn file(self, name: &str) -> String {
+        match self {
+            ModelForm::Text => format!("{name}.txt"),
+            ModelForm::Binary => format!("{name}.bin"),
+        }
+    }
+}
+
+/// The model folder under a capture folder and its form: `sparse/0`, `sparse`, or the
+/// folder itself, whichever holds a model first.
+pub fn find_model(root: &Path) -> Option<(PathBuf, ModelForm)> {
     [
         root.join("sparse").join("0"),
         root.join("sparse"),
         root.to_path_buf(),
     ]
     .into_iter()
-    .find(|d| model_form(d).is_some())
+    .find_map(|d| model_form(&d).map(|f| (d, f)))
 }
 
 /// The form of the model in `dir` (text when both are there, as COLMAP's reader prefers).
 pub fn model_form(dir: &Path) -> Option<ModelForm> {
-    if dir.join("cameras.txt").is_file() && dir.join("images.txt").is_file() {
-        Some(ModelForm::Text)
-    } else if dir.join("cameras.bin").is_file() && dir.join("images.bin").is_file() {
-        Some(ModelForm::Binary)
-    } else {
-        None
-    }
+    [ModelForm::Text, ModelForm::Binary]
+        .into_iter()
+        .find(|f| dir.join(f.file("cameras")).is_file() && dir.join(f.file("images")).is_file())
 }
 
 impl ColmapModel {
@@ -352,8 +358,7 @@ impl ColmapModel {
     /// optional.
     pub fn read(dir: &Path) -> Result<Self, DataError> {
         match model_form(dir) {
-            Some(ModelForm::Text) => Self::read_text(dir),
-            Some(ModelForm::Binary) => Self::read_binary(dir),
+            Some(form) => Self::read_form(dir, form),
             None => Err(DataError::MissingFile {
                 path: dir.join("cameras.txt"),
                 detail: "no COLMAP model here (need cameras.txt and images.txt, or \
@@ -363,49 +368,25 @@ impl ColmapModel {
         }
     }
 
-    /// Reads `cameras.txt`, `images.txt` and (when there) `points3D.txt`.
-    pub fn read_text(dir: &Path) -> Result<Self, DataError> {
-        let cameras = parse_cameras_text(&dir.join("cameras.txt"))?;
-        let images = parse_images_text(&dir.join("images.txt"))?;
-        let p = dir.join("points3D.txt");
-        let points = if p.is_file() {
-            parse_points_text(&p)?
-        } else {
-            Vec::new()
-        };
+    /// Reads the model's files in `form` (`points3D` only when it is there).
+    pub fn read_form(dir: &Path, form: ModelForm) -> Result<Self, DataError> {
+        type Parse<T> = fn(&Path) -> Result<Vec<T>, DataError>;
+        let (cameras, images, points): (Parse<ColmapCamera>, Parse<ColmapImage>, Parse<[f64; 3]>) =
+            match form {
+                ModelForm::Text => (parse_cameras_text, parse_images_text, parse_points_text),
+                ModelForm::Binary => (parse_cameras_bin, parse_images_bin, parse_points_bin),
+            };
+        let p = dir.join(form.file("points3D"));
         Ok(Self {
-            cameras,
-            images,
-            points,
-        })
-    }
-
-    /// Reads `cameras.bin`, `images.bin` and (when there) `points3D.bin`.
-    pub fn read_binary(dir: &Path) -> Result<Self, DataError> {
-        let cameras = parse_cameras_bin(&dir.join("cameras.bin"))?;
-        let images = parse_images_bin(&dir.join("images.bin"))?;
-        let p = dir.join("points3D.bin");
-        let points = if p.is_file() {
-            parse_points_bin(&p)?
-        } else {
-            Vec::new()
-        };
-        Ok(Self {
-            cameras,
-            images,
-            points,
+            cameras: cameras(&dir.join(form.file("cameras")))?,
+            images: images(&dir.join(form.file("images")))?,
+            points: if p.is_file() { points(&p)? } else { Vec::new() },
         })
     }
 
     /// Writes the model as `cameras.txt`, `images.txt`, `points3D.txt` (atomically, numbers
     /// in their shortest exact form; the points with colour 128 and no tracks).
     pub fn write_text(&self, dir: &Path) -> Result<(), DataError> {
-        let io = |path: PathBuf| {
-            move |e: nef_io::IoError| DataError::Io {
-                path: path.clone(),
-                source: e.source,
-            }
-        };
         let mut cams = String::from("# Camera list with one line of data per camera:\n");
         cams.push_str("#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n");
         for c in &self.cameras {
@@ -419,8 +400,7 @@ impl ColmapModel {
                 params.join(" ")
             ));
         }
-        let p = dir.join("cameras.txt");
-        nef_io::write_atomic(&p, |w| w.write_all(cams.as_bytes())).map_err(io(p.clone()))?;
+        write_file(&dir.join("cameras.txt"), cams.as_bytes())?;
         let mut imgs = String::from("# Image list with two lines of data per image:\n");
         imgs.push_str("#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME\n");
         imgs.push_str("#   POINTS2D[] as (X, Y, POINT3D_ID)\n");
@@ -432,8 +412,7 @@ impl ColmapModel {
                 i.id, i.camera_id, i.name
             ));
         }
-        let p = dir.join("images.txt");
-        nef_io::write_atomic(&p, |w| w.write_all(imgs.as_bytes())).map_err(io(p.clone()))?;
+        write_file(&dir.join("images.txt"), imgs.as_bytes())?;
         let mut pts = String::from("# 3D point list with one line of data per point:\n");
         pts.push_str(
             "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)\n",
@@ -441,20 +420,13 @@ impl ColmapModel {
         for (k, [x, y, z]) in self.points.iter().enumerate() {
             pts.push_str(&format!("{} {x:?} {y:?} {z:?} 128 128 128 0.0\n", k + 1));
         }
-        let p = dir.join("points3D.txt");
-        nef_io::write_atomic(&p, |w| w.write_all(pts.as_bytes())).map_err(io(p.clone()))?;
+        write_file(&dir.join("points3D.txt"), pts.as_bytes())?;
         Ok(())
     }
 
     /// Writes the model as `cameras.bin`, `images.bin`, `points3D.bin` (COLMAP's binary
     /// layout, little-endian; images without 2D points, points without tracks).
     pub fn write_binary(&self, dir: &Path) -> Result<(), DataError> {
-        let io = |path: PathBuf| {
-            move |e: nef_io::IoError| DataError::Io {
-                path: path.clone(),
-                source: e.source,
-            }
-        };
         let mut b = Vec::new();
         b.extend_from_slice(&(self.cameras.len() as u64).to_le_bytes());
         for c in &self.cameras {
@@ -466,8 +438,7 @@ impl ColmapModel {
                 b.extend_from_slice(&v.to_le_bytes());
             }
         }
-        let p = dir.join("cameras.bin");
-        nef_io::write_atomic(&p, |w| w.write_all(&b)).map_err(io(p.clone()))?;
+        write_file(&dir.join("cameras.bin"), &b)?;
         let mut b = Vec::new();
         b.extend_from_slice(&(self.images.len() as u64).to_le_bytes());
         for i in &self.images {
@@ -480,8 +451,7 @@ impl ColmapModel {
             b.push(0);
             b.extend_from_slice(&0u64.to_le_bytes());
         }
-        let p = dir.join("images.bin");
-        nef_io::write_atomic(&p, |w| w.write_all(&b)).map_err(io(p.clone()))?;
+        write_file(&dir.join("images.bin"), &b)?;
         let mut b = Vec::new();
         b.extend_from_slice(&(self.points.len() as u64).to_le_bytes());
         for (k, xyz) in self.points.iter().enumerate() {
@@ -493,8 +463,7 @@ impl ColmapModel {
             b.extend_from_slice(&0f64.to_le_bytes());
             b.extend_from_slice(&0u64.to_le_bytes());
         }
-        let p = dir.join("points3D.bin");
-        nef_io::write_atomic(&p, |w| w.write_all(&b)).map_err(io(p.clone()))?;
+        write_file(&dir.join("points3D.bin"), &b)?;
         Ok(())
     }
 
@@ -502,6 +471,14 @@ impl ColmapModel {
     pub fn camera_map(&self) -> BTreeMap<u32, &ColmapCamera> {
         self.cameras.iter().map(|c| (c.id, c)).collect()
     }
+}
+
+/// Writes `bytes` to `path` atomically.
+fn write_file(path: &Path, bytes: &[u8]) -> Result<(), DataError> {
+    nef_io::write_atomic(path, |w| w.write_all(bytes)).map_err(|e| DataError::Io {
+        path: path.to_path_buf(),
+        source: e.source,
+    })
 }
 
 fn read_text(path: &Path) -> Result<String, DataError> {

@@ -54,22 +54,7 @@ impl EdgeMap {
     /// Bilinear sample at continuous coordinates `(u, v)` (corner origin, pixel centres at
     /// `+0.5`, as in `nef_geometry::Intrinsics`); pixels outside the image count as 0.
     pub fn sample_bilinear(&self, u: f64, v: f64) -> f32 {
-        let (x, y) = (u - 0.5, v - 0.5);
-        if !(x.is_finite() && y.is_finite()) {
-            return 0.0;
-        }
-        let (x0, y0) = (x.floor(), y.floor());
-        let (fx, fy) = ((x - x0) as f32, (y - y0) as f32);
-        let at = |i: f64, j: f64| -> f32 {
-            if i < 0.0 || j < 0.0 {
-                return 0.0;
-            }
-            // Saturating casts: huge coordinates land outside and read 0.
-            self.get(i as u32, j as u32)
-        };
-        let top = at(x0, y0) * (1.0 - fx) + at(x0 + 1.0, y0) * fx;
-        let bottom = at(x0, y0 + 1.0) * (1.0 - fx) + at(x0 + 1.0, y0 + 1.0) * fx;
-        top * (1.0 - fy) + bottom * fy
+        bilinear(u, v, |i, j| [self.get(i, j)])[0]
     }
 
     /// Resampled to `width x height` with a Lanczos3 filter, clamped back to `[0, 1]`
@@ -129,6 +114,35 @@ impl EdgeMap {
     }
 }
 
+/// Bilinear sample at continuous coordinates `(u, v)` of the pixels `at` gives (which is
+/// zero outside the image); zero where `(u, v)` is not finite.
+fn bilinear<const C: usize>(u: f64, v: f64, at: impl Fn(u32, u32) -> [f32; C]) -> [f32; C] {
+    let (x, y) = (u - 0.5, v - 0.5);
+    if !(x.is_finite() && y.is_finite()) {
+        return [0.0; C];
+    }
+    let (x0, y0) = (x.floor(), y.floor());
+    let (fx, fy) = ((x - x0) as f32, (y - y0) as f32);
+    let px = |i: f64, j: f64| -> [f32; C] {
+        if i < 0.0 || j < 0.0 {
+            return [0.0; C];
+        }
+        // Saturating casts: huge coordinates land outside and read 0.
+        at(i as u32, j as u32)
+    };
+    let (a, b, c, d) = (
+        px(x0, y0),
+        px(x0 + 1.0, y0),
+        px(x0, y0 + 1.0),
+        px(x0 + 1.0, y0 + 1.0),
+    );
+    std::array::from_fn(|k| {
+        let top = a[k] * (1.0 - fx) + b[k] * fx;
+        let bottom = c[k] * (1.0 - fx) + d[k] * fx;
+        top * (1.0 - fy) + bottom * fy
+    })
+}
+
 /// An RGBA colour image in `[0, 1]`, row-major. Images without alpha get alpha 1.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RgbImage {
@@ -147,6 +161,11 @@ impl RgbImage {
             return [0.0; 4];
         }
         self.data[j as usize * self.width as usize + i as usize]
+    }
+
+    /// [`EdgeMap::sample_bilinear`] for RGBA: transparent black outside the image.
+    pub fn sample_bilinear(&self, u: f64, v: f64) -> [f32; 4] {
+        bilinear(u, v, |i, j| self.get(i, j))
     }
 
     /// Resampled to `width x height` with a Lanczos3 filter, clamped to `[0, 1]`.

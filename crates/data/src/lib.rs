@@ -29,6 +29,7 @@ pub use images::{EdgeMap, RgbImage, alpha_of, load_alpha, load_edge_map, load_rg
 pub use json::JsonMatrix;
 pub use layouts::Layout;
 pub use layouts::nerf::{TransformsFile, TransformsFrame};
+pub use layouts::projmatrix::projmatrix_text;
 pub use normalize::{BOX_MARGIN, CaptureFrame, RoiSource};
 pub use options::{EdgeMaps, EdgeOrigin, EdgeSource, LoadOptions, Split};
 pub use photo::{PhotoEdgeDetector, detect_photo_edges, photo_edge_pixels};

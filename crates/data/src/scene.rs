@@ -379,7 +379,7 @@ fn undistorted_rgb(f: &FrameSpec, img: RgbImage) -> RgbImage {
         CameraSpec::Calibrated {
             intrinsics,
             distortion,
-        } if !distortion.is_identity() => undistort_rgb(&img, intrinsics, distortion),
+        } => undistort_rgb(img, intrinsics, distortion),
         _ => img,
     }
 }
@@ -422,7 +422,7 @@ fn load_view(
                 distortion,
             } = &f.camera
             {
-                e = undistort_map(&e, intrinsics, distortion);
+                e = undistort_map(e, intrinsics, distortion);
             }
             (e, None, f.edge_path.clone())
         }

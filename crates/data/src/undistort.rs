@@ -42,9 +42,9 @@ fn taps(u: f64, v: f64, w: usize, h: usize) -> [(usize, f32); 4] {
 
 /// The colour image as the pinhole camera `k` (same size) would have taken it; pixels
 /// whose ray leaves the photograph repeat its border.
-pub(crate) fn undistort_rgb(img: &RgbImage, k: &Intrinsics, d: &Distortion) -> RgbImage {
+pub(crate) fn undistort_rgb(img: RgbImage, k: &Intrinsics, d: &Distortion) -> RgbImage {
     if d.is_identity() || img.width != k.width || img.height != k.height {
-        return img.clone();
+        return img;
     }
     let (w, h) = (img.width as usize, img.height as usize);
     let data = source_coords(k, d)
@@ -70,9 +70,9 @@ pub(crate) fn undistort_rgb(img: &RgbImage, k: &Intrinsics, d: &Distortion) -> R
 }
 
 /// [`undistort_rgb`] for a one-channel map.
-pub(crate) fn undistort_map(map: &EdgeMap, k: &Intrinsics, d: &Distortion) -> EdgeMap {
+pub(crate) fn undistort_map(map: EdgeMap, k: &Intrinsics, d: &Distortion) -> EdgeMap {
     if d.is_identity() || map.width != k.width || map.height != k.height {
-        return map.clone();
+        return map;
     }
     let (w, h) = (map.width as usize, map.height as usize);
     let data = source_coords(k, d)
@@ -126,7 +126,7 @@ mod tests {
                 *px = [1.0, 1.0, 1.0, 1.0];
             }
         }
-        let out = undistort_rgb(&img, &k, &d);
+        let out = undistort_rgb(img.clone(), &k, &d);
         let col = (40.0 + 0.25 * 60.0 - 0.5) as usize; // 54
         for j in 5..55 {
             let row = &out.data[j * 80..(j + 1) * 80];
@@ -141,6 +141,6 @@ mod tests {
             );
         }
         // No distortion: the same image.
-        assert_eq!(undistort_rgb(&img, &k, &Distortion::default()), img);
+        assert_eq!(undistort_rgb(img.clone(), &k, &Distortion::default()), img);
     }
 }

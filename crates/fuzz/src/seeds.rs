@@ -280,7 +280,7 @@ pub fn seeds(target: Target, data: Option<&Path>) -> Result<Vec<Vec<u8>>> {
     Ok(out)
 }
 
-/// The ring cameras of [`transforms`] (without data) as poses.
+/// [`FRAMES`] cameras on a ring 4 units from (0.5, 0.5, 0.5), looking at it.
 fn ring_poses() -> Result<Vec<nef_geometry::Pose>> {
     (0..FRAMES)
         .map(|k| {
@@ -326,16 +326,11 @@ fn ring_model() -> Result<nef_data::colmap::ColmapModel> {
 fn ring_projmatrix(k: usize) -> Result<String> {
     let poses = ring_poses()?;
     let pose = poses.get(k).context("no such ring camera")?;
-    let r = pose
-        .rotation_in(nef_geometry::Convention::OpenCv)
-        .transpose();
-    let t = -r * pose.center().coords;
     let (f, c) = (ring_focal(), 0.5 * f64::from(SIDE));
-    let kk = nef_geometry::Matrix3::new(f, 0.0, c, 0.0, f, c, 0.0, 0.0, 1.0);
-    let (m, v) = (kk * r, kk * t);
-    Ok((0..3)
-        .map(|i| format!("{} {} {} {}\n", m[(i, 0)], m[(i, 1)], m[(i, 2)], v[i]))
-        .collect())
+    let intrinsics = nef_geometry::Intrinsics::new(f, f, c, c, SIDE, SIDE)?;
+    Ok(nef_data::projmatrix_text(&nef_geometry::Camera::new(
+        intrinsics, *pose,
+    )))
 }
 
 /// Lines, a cubic, a polyline and junctions: every part of our curve JSON.
@@ -392,17 +387,11 @@ fn transforms(data: Option<&Path>) -> Result<Value> {
         }
         return Ok(t);
     }
-    let frames: Vec<Value> = (0..FRAMES)
-        .map(|k| {
-            let a = k as f64 * 2.0;
-            let eye = Point3::new(0.5 + 4.0 * a.cos(), 0.5 + 4.0 * a.sin(), 1.5);
-            let pose = nef_geometry::Pose::look_at(
-                &eye,
-                &Point3::new(0.5, 0.5, 0.5),
-                &nef_geometry::Vector3::z(),
-            )
-            .map(|p| p.to_matrix(nef_geometry::Convention::OpenGl))
-            .unwrap_or_else(|_| nef_geometry::Matrix4::identity());
+    let frames: Vec<Value> = ring_poses()?
+        .iter()
+        .enumerate()
+        .map(|(k, p)| {
+            let pose = p.to_matrix(nef_geometry::Convention::OpenGl);
             let rows: Vec<Vec<f64>> = (0..4)
                 .map(|i| (0..4).map(|j| pose[(i, j)]).collect())
                 .collect();

@@ -335,10 +335,9 @@ pub fn reconstruct_with(
         fit(fitter, &extraction, p)
     })?;
     // Scored and written in the output frame; previews are drawn in the training frame.
-    let to_output = output_map(&scene, cfg.frame);
-    let out_curves = match &to_output {
-        Some(s) => curves.map_points(|p| s.apply(p)),
-        None => curves.clone(),
+    let out_curves = match output_map(&scene, cfg.frame) {
+        Some(s) => std::borrow::Cow::Owned(curves.map_points(|p| s.apply(p))),
+        None => std::borrow::Cow::Borrowed(&curves),
     };
     let gt_dir = cfg.gt_dir.clone().unwrap_or_else(|| scene.gt_dir());
     let (metrics, metrics_reason) = run.stage(
@@ -490,12 +489,13 @@ fn extract(
         Some(f) => f.apply(scene, &mut extraction.cloud),
         None => 0,
     };
-    let mut cloud = extraction.cloud.clone();
-    if let Some(s) = output_map(scene, cfg.frame) {
-        for p in &mut cloud.points {
-            *p = s.apply(p);
-        }
-    }
+    let cloud = match output_map(scene, cfg.frame) {
+        Some(s) => std::borrow::Cow::Owned(nef_cloud::PointCloud {
+            points: extraction.cloud.points.iter().map(|p| s.apply(p)).collect(),
+            properties: extraction.cloud.properties.clone(),
+        }),
+        None => std::borrow::Cow::Borrowed(&extraction.cloud),
+    };
     nef_cloud::write_ply(
         staging.path("points.ply"),
         &cloud,

@@ -108,7 +108,7 @@ fn write_into(scene: &GeneratedScene, dir: &Path, opts: &CaptureOptions) -> Resu
                 let (x, y) = ((u - k.cx) / k.fx, (v - k.cy) / k.fy);
                 let (ux, uy) = d.undistort(x, y).unwrap_or((x, y));
                 let (su, sv) = (ux * k.fx + k.cx, uy * k.fy + k.cy);
-                let s = sample(&img, su, sv);
+                let s = img.sample_bilinear(su, sv);
                 let t = 0.5
                     + 0.5
                         * ((su / f64::from(w) - 0.5) * angle.cos()
@@ -133,22 +133,7 @@ fn write_into(scene: &GeneratedScene, dir: &Path, opts: &CaptureOptions) -> Resu
         mkdir(&cams)?;
         for (i, cam) in scene.train_cameras.iter().enumerate() {
             let pose = opts.to_capture.apply_pose(&cam.pose)?;
-            let r_wc = pose
-                .rotation_in(nef_geometry::Convention::OpenCv)
-                .transpose();
-            let t = -r_wc * pose.center().coords;
-            let kk = nalgebra::Matrix3::new(k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0);
-            let (m, v) = (kk * r_wc, kk * t);
-            let mut text = String::new();
-            for r in 0..3 {
-                text.push_str(&format!(
-                    "{:?} {:?} {:?} {:?}\n",
-                    m[(r, 0)],
-                    m[(r, 1)],
-                    m[(r, 2)],
-                    v[r]
-                ));
-            }
+            let text = nef_data::projmatrix_text(&nef_geometry::Camera::new(cam.intrinsics, pose));
             let p = cams.join(format!("{i:03}.projmatrix"));
             nef_io::write_atomic(&p, |w| w.write_all(text.as_bytes()))?;
         }
@@ -208,29 +193,6 @@ fn write_model(
     written.map_err(|e| SynthError::Parse {
         path: model_dir.clone(),
         detail: e.to_string(),
-    })
-}
-
-/// Bilinear RGBA at continuous coordinates; transparent outside.
-fn sample(img: &nef_data::RgbImage, u: f64, v: f64) -> [f32; 4] {
-    let (x, y) = (u - 0.5, v - 0.5);
-    let (x0, y0) = (x.floor(), y.floor());
-    let (fx, fy) = ((x - x0) as f32, (y - y0) as f32);
-    let at = |i: f64, j: f64| {
-        if i < 0.0 || j < 0.0 {
-            [0.0; 4]
-        } else {
-            img.get(i as u32, j as u32)
-        }
-    };
-    let (a, b, c, d) = (
-        at(x0, y0),
-        at(x0 + 1.0, y0),
-        at(x0, y0 + 1.0),
-        at(x0 + 1.0, y0 + 1.0),
-    );
-    std::array::from_fn(|k| {
-        (a[k] * (1.0 - fx) + b[k] * fx) * (1.0 - fy) + (c[k] * (1.0 - fx) + d[k] * fx) * fy
     })
 }
 

@@ -4,7 +4,7 @@
 use nef_curves::CurveSet;
 use nef_data::colmap::Distortion;
 use nef_eval::{GroundTruth, Protocols, evaluate_curves};
-use nef_pipeline::{ReconstructConfig, ReconstructReport, reconstruct};
+use nef_pipeline::{ReconstructReport, reconstruct};
 use nef_synth::{CaptureOptions, RenderOptions, builtin_objects, generate, write_capture};
 
 #[test]
@@ -27,17 +27,7 @@ fn a_colmap_capture_of_photographs_reconstructs_in_its_own_frame() {
     };
     let capture = d.path().join("capture");
     write_capture(&scene, &capture, &opts).unwrap();
-    let mut cfg = ReconstructConfig {
-        resolution: None,
-        previews: 1,
-        preview_size: 128,
-        ..ReconstructConfig::default()
-    };
-    cfg.train.steps = Some(400);
-    cfg.train.batch_rays = 2048;
-    cfg.train.upsample = vec![(0.3, 128)];
-    cfg.train.chunks = 2;
-    cfg.extract.resolution = 128;
+    let cfg = crate::reconstruct_synthetic::small_config();
     let out = d.path().join("out");
     let report = reconstruct(&capture, &out, &cfg, &mut |_| {}).unwrap();
     assert_eq!(report.edge_maps, nef_data::EdgeOrigin::DetectedPhoto);

@@ -9,7 +9,7 @@ use nef_pipeline::{PipelineError, ReconstructConfig, ReconstructReport, reconstr
 use nef_synth::{RenderOptions, builtin_objects, generate};
 
 /// A fast setting for small scenes: short training, a 128^3 extraction grid.
-fn small_config() -> ReconstructConfig {
+pub(crate) fn small_config() -> ReconstructConfig {
     let mut cfg = ReconstructConfig {
         resolution: None,
         previews: 1,

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use nef_geometry::{Aabb, Point3};
 
 use crate::DataError;
-use crate::colmap::{ColmapModel, ModelForm, find_model_dir, model_form};
+use crate::colmap::{ColmapModel, find_model};
 use crate::frames::{CameraSpec, CaptureHint, FrameSpec, Parsed, split_frames};
 use crate::options::{LoadOptions, Split};
 
@@ -19,24 +19,21 @@ pub(crate) const EDGES_DIR: &str = "edges";
 
 /// A COLMAP capture has a model and an `images/` folder.
 pub(crate) fn detect(root: &Path) -> bool {
-    root.join(IMAGES_DIR).is_dir() && find_model_dir(root).is_some()
+    root.join(IMAGES_DIR).is_dir() && find_model(root).is_some()
 }
 
 pub(crate) fn parse(root: &Path, opts: &LoadOptions) -> Result<Parsed, DataError> {
-    let Some(model_dir) = find_model_dir(root) else {
+    let Some((model_dir, form)) = find_model(root) else {
         return Err(DataError::MissingFile {
             path: root.join("sparse").join("0").join("cameras.txt"),
             detail: "no COLMAP model (cameras and images, .txt or .bin)".into(),
         });
     };
-    let images_file = match model_form(&model_dir) {
-        Some(ModelForm::Binary) => model_dir.join("images.bin"),
-        _ => model_dir.join("images.txt"),
-    };
+    let images_file = model_dir.join(form.file("images"));
     if opts.split == Split::Val {
         return Err(DataError::NoValSplit { path: images_file });
     }
-    let model = ColmapModel::read(&model_dir)?;
+    let model = ColmapModel::read_form(&model_dir, form)?;
     let cameras = model.camera_map();
     let mut images: Vec<_> = model.images.iter().collect();
     images.sort_by(|a, b| a.name.cmp(&b.name));
@@ -57,10 +54,7 @@ pub(crate) fn parse(root: &Path, opts: &LoadOptions) -> Result<Parsed, DataError
                     let (intrinsics, distortion) =
                         cam.intrinsics()
                             .map_err(|source| DataError::BadIntrinsics {
-                                path: model_dir.join(match model_form(&model_dir) {
-                                    Some(ModelForm::Binary) => "cameras.bin",
-                                    _ => "cameras.txt",
-                                }),
+                                path: model_dir.join(form.file("cameras")),
                                 frame: index,
                                 source,
                             })?;

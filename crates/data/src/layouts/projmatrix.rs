@@ -96,6 +96,30 @@ fn image_files(root: &Path) -> Result<Vec<PathBuf>, DataError> {
     }
 }
 
+/// The `.projmatrix` text of `camera` (the inverse of the reader): `P = K [R | t]` in
+/// continuous pixel coordinates, three rows of four numbers in their shortest exact form.
+pub fn projmatrix_text(camera: &nef_geometry::Camera) -> String {
+    let k = &camera.intrinsics;
+    let r = camera
+        .pose
+        .rotation_in(nef_geometry::Convention::OpenCv)
+        .transpose();
+    let t = -r * camera.pose.center().coords;
+    let kk = nalgebra::Matrix3::new(k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0);
+    let (m, v) = (kk * r, kk * t);
+    (0..3)
+        .map(|i| {
+            format!(
+                "{:?} {:?} {:?} {:?}\n",
+                m[(i, 0)],
+                m[(i, 1)],
+                m[(i, 2)],
+                v[i]
+            )
+        })
+        .collect()
+}
+
 /// Reads one `.projmatrix`: 12 finite numbers.
 pub(crate) fn read_projmatrix(path: &Path) -> Result<Matrix3x4<f64>, DataError> {
     crate::require_file(path)?;
