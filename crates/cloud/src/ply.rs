@@ -658,9 +658,10 @@ impl<'a, R: Read> Body<'a, R> {
 /// Writes `cloud` as a PLY file, atomically (see [`nef_io::write_atomic`]), with its
 /// points converted from world to `frame`.
 ///
-/// Coordinates are written as `double`; each property as `float` when every
-/// value is exactly representable in 32 bits (so nothing is lost) and as
-/// `double` otherwise. Reading the file back with the same frame gives the
+/// Coordinates are written as `double`; `red`, `green` and `blue` as `uchar`
+/// when every value is an integer in 0..=255 (viewers colour points from
+/// those); every other property as `float` when every value is exactly
+/// representable in 32 bits (so nothing is lost) and as `double` otherwise. Reading the file back with the same frame gives the
 /// same values (exactly, for the world frame).
 ///
 /// # Errors
@@ -730,7 +731,19 @@ impl<'a> Prepared<'a> {
                     .values
                     .iter()
                     .all(|&v| v.is_nan() || f64::from(v as f32) == v);
-                (p, if fits_f32 { Scalar::F32 } else { Scalar::F64 })
+                // Viewers colour points only from `uchar` channels.
+                let colour = matches!(p.name.as_str(), "red" | "green" | "blue")
+                    && p.values
+                        .iter()
+                        .all(|&v| v.fract() == 0.0 && (0.0..=255.0).contains(&v));
+                let ty = if colour {
+                    Scalar::U8
+                } else if fits_f32 {
+                    Scalar::F32
+                } else {
+                    Scalar::F64
+                };
+                (p, ty)
             })
             .collect();
         Ok(Self {
@@ -775,6 +788,9 @@ impl<'a> Prepared<'a> {
                         line.push(' ');
                         let v = prop.values[i];
                         match ty {
+                            Scalar::U8 => {
+                                let _ = write!(line, "{}", v as u8);
+                            }
                             Scalar::F32 => push_f32(&mut line, v as f32),
                             _ => push_f64(&mut line, v),
                         }
@@ -794,6 +810,7 @@ impl<'a> Prepared<'a> {
                     for (prop, ty) in &self.props {
                         let v = prop.values[i];
                         match ty {
+                            Scalar::U8 => w.write_all(&[v as u8])?,
                             Scalar::F32 => {
                                 let f = v as f32;
                                 w.write_all(&if big {
@@ -912,6 +929,30 @@ mod tests {
             let head = String::from_utf8_lossy(&text[..200]);
             assert!(head.contains("property float density"), "{head}");
             assert!(head.contains("property double score"), "{head}");
+        }
+    }
+
+    #[test]
+    fn colour_channels_are_written_as_uchar() {
+        let dir = tempfile::tempdir().unwrap();
+        let pts = vec![Point3::new(0.0, 1.0, 2.0), Point3::new(3.0, 4.0, 5.0)];
+        let cloud = PointCloud::new(pts)
+            .with_property("red", vec![0.0, 255.0])
+            .unwrap()
+            .with_property("green", vec![12.0, 200.0])
+            .unwrap()
+            // Not an integer: stays a float.
+            .with_property("blue", vec![0.5, 1.0])
+            .unwrap();
+        for enc in [PlyEncoding::Ascii, PlyEncoding::BinaryLittleEndian] {
+            let path = dir.path().join(format!("c-{}.ply", enc.header_name()));
+            write_ply(&path, &cloud, Frame::World, enc).unwrap();
+            let text = std::fs::read(&path).unwrap();
+            let head = String::from_utf8_lossy(&text[..text.len().min(300)]);
+            assert!(head.contains("property uchar red"), "{head}");
+            assert!(head.contains("property uchar green"), "{head}");
+            assert!(head.contains("property float blue"), "{head}");
+            same(&cloud, &read_ply(&path, Frame::World).unwrap());
         }
     }
 

@@ -166,6 +166,58 @@ pub(crate) fn save_container(path: &Path, header: &[u8], params: &[f32]) -> Resu
     Ok(())
 }
 
+/// The family of field a checkpoint holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CheckpointFamily {
+    /// An edge-density field ([`FieldCheckpoint`]).
+    Edge,
+    /// A radiance field ([`crate::RadianceCheckpoint`]).
+    Radiance,
+}
+
+/// Which family the checkpoint at `path` holds, from its header alone (the parameters are
+/// not read).
+///
+/// # Errors
+/// [`FieldError::Io`] when the file cannot be read, [`FieldError::BadCheckpoint`] when it is
+/// not a checkpoint container.
+pub fn checkpoint_family(path: impl AsRef<Path>) -> Result<CheckpointFamily, FieldError> {
+    let path = path.as_ref();
+    let bad = |detail: String| FieldError::BadCheckpoint {
+        path: path.to_path_buf(),
+        detail,
+    };
+    let mut f = std::fs::File::open(path).map_err(|source| FieldError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let mut head = [0u8; 16];
+    f.read_exact(&mut head)
+        .map_err(|_| bad("file too short to be a field checkpoint".into()))?;
+    if &head[..8] != MAGIC {
+        return Err(bad("not a nef field checkpoint (wrong magic bytes)".into()));
+    }
+    let len = u64::from_le_bytes(head[8..16].try_into().unwrap_or_default());
+    if len > 1 << 26 {
+        return Err(bad(format!("header length {len} is implausible")));
+    }
+    let mut header = vec![0u8; len as usize];
+    f.read_exact(&mut header)
+        .map_err(|_| bad("truncated header".into()))?;
+    #[derive(serde::Deserialize)]
+    struct Kind {
+        #[serde(default)]
+        kind: serde_json::Value,
+    }
+    let k: Kind = serde_json::from_slice(&header).map_err(|e| bad(format!("header: {e}")))?;
+    Ok(if k.kind.as_str() == Some("radiance_grid") {
+        CheckpointFamily::Radiance
+    } else {
+        CheckpointFamily::Edge
+    })
+}
+
 /// Reads a checkpoint container whose JSON header is an `H`; `sizes` gives the header's
 /// version, the newest version this build reads and the parameter count it announces.
 /// Checks the structure and that every parameter is finite.

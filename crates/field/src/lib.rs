@@ -16,7 +16,10 @@ mod voxel;
 pub use adam::{Adam, AdamConfig, MASK_BITS, TouchMask, mask_words, merge_masked};
 pub use encoding::FrequencyEncoding;
 pub use error::FieldError;
-pub use field::{CHECKPOINT_VERSION, CheckpointMeta, EdgeDensity, Field, FieldCheckpoint};
+pub use field::{
+    CHECKPOINT_VERSION, CheckpointFamily, CheckpointMeta, EdgeDensity, Field, FieldCheckpoint,
+    checkpoint_family,
+};
 pub use hashgrid::{HashGridConfig, HashGridField, HashGridTape, TouchedSet};
 pub use layers::Linear;
 pub use mlp::{NefMlp, NefMlpConfig, NefMlpTape};

@@ -846,6 +846,10 @@ mod tests {
             params: g.params().to_vec(),
         };
         c.save(&p).unwrap();
+        assert_eq!(
+            crate::checkpoint_family(&p).unwrap(),
+            crate::CheckpointFamily::Radiance
+        );
         let back = RadianceCheckpoint::<Meta>::load(&p).unwrap();
         assert_eq!(back, c);
         assert_eq!(back.grid().unwrap().params(), g.params());
@@ -859,6 +863,13 @@ mod tests {
             params: vec![0.0; 16],
         };
         e.save(&p).unwrap();
+        assert_eq!(
+            crate::checkpoint_family(&p).unwrap(),
+            crate::CheckpointFamily::Edge
+        );
+        std::fs::write(d.path().join("junk.nef"), b"NEFFIELD").unwrap();
+        assert!(crate::checkpoint_family(d.path().join("junk.nef")).is_err());
+        assert!(crate::checkpoint_family(d.path().join("missing.nef")).is_err());
         let err = RadianceCheckpoint::<Meta>::load(&p)
             .unwrap_err()
             .to_string();

@@ -1,6 +1,7 @@
 #![doc = include_str!("../README.md")]
 #![warn(missing_docs)]
 
+pub mod density_edges;
 mod preview;
 pub mod radiance;
 

@@ -59,6 +59,10 @@ pub struct RadianceMeta {
     pub steps: usize,
     /// Whether EdgeNeRF's depth and normal terms were on.
     pub edge_reg: bool,
+    /// NeuS/IDR: the training frame to the capture's world (`scale_mat_0`, row-major);
+    /// `None` for LLFF and for checkpoints written before it was recorded.
+    #[serde(default)]
+    pub scale_mat: Option<[[f64; 4]; 4]>,
 }
 
 /// Options of [`radiance_train`].
@@ -403,6 +407,7 @@ pub fn radiance_train(
             march: render_settings(&tc),
             steps: tc.steps,
             edge_reg: tc.edge_reg.is_some(),
+            scale_mat: scene.scale_mat,
         },
         params: nef_field::RadianceField::params(&grid).to_vec(),
     }

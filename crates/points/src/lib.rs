@@ -8,6 +8,7 @@ mod extract;
 mod grid;
 mod refine;
 mod stencil;
+pub mod surface;
 
 pub use config::{
     DEFAULT_BATCH, DEFAULT_DENSITY_THRESHOLD, DEFAULT_LOW_RATIO, DEFAULT_MEMORY_BUDGET,
@@ -17,3 +18,4 @@ pub use config::{
 pub use error::PointsError;
 pub use extract::{ExtractStats, Extraction, estimate_memory, extract};
 pub use refine::{densities_at, refine_points, thin_by_priority};
+pub use surface::{SurfaceConfig, SurfaceEdges, SurfacePoint, SurfaceStats, Volume, surface_edges};

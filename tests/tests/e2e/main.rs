@@ -9,6 +9,7 @@ mod capture_synthetic;
 mod cloud_real;
 mod curves_real;
 mod data_real;
+mod density_edges_synthetic;
 mod fit_reference;
 mod ground_truth;
 mod points_real;
