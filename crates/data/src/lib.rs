@@ -30,6 +30,7 @@ pub use json::JsonMatrix;
 pub use layouts::Layout;
 pub use layouts::nerf::{TransformsFile, TransformsFrame};
 pub use layouts::projmatrix::projmatrix_text;
+pub use layouts::transforms::{CaptureTransforms, CaptureTransformsFrame, TransformsIntrinsics};
 pub use normalize::{BOX_MARGIN, CaptureFrame, RoiSource};
 pub use options::{EdgeMaps, EdgeOrigin, EdgeSource, LoadOptions, Split};
 pub use photo::{PhotoEdgeDetector, detect_photo_edges, photo_edge_pixels};

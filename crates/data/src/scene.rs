@@ -112,8 +112,9 @@ pub const MIN_VIEWS: usize = 2;
 /// Below this many usable views a reconstruction warns.
 pub const FEW_VIEWS: usize = 10;
 
-/// Loads a scene folder, detecting its layout: `transforms_train.json` means
-/// [`Layout::NerfBlender`], otherwise `meta_data.json` means [`Layout::Emap`].
+/// Loads a scene folder, detecting its layout from its camera file (see [`Layout`]:
+/// `transforms_train.json`, `meta_data.json`, a COLMAP model, `transforms.json`,
+/// `cameras/*.projmatrix`, tried in that order).
 ///
 /// Images are decoded in parallel; views keep the order of the JSON frames.
 pub fn load_scene(dir: impl AsRef<Path>, opts: &LoadOptions) -> Result<Scene, DataError> {

@@ -45,11 +45,13 @@ pub enum Target {
     ColmapBinary,
     /// A `.projmatrix` file, through `load_scene`.
     ProjMatrix,
+    /// An instant-ngp / nerfstudio `transforms.json`, through `load_scene`.
+    CaptureTransforms,
 }
 
 impl Target {
     /// Every target.
-    pub const ALL: [Target; 14] = [
+    pub const ALL: [Target; 15] = [
         Target::Ply,
         Target::Obj,
         Target::CurveJson,
@@ -64,6 +66,7 @@ impl Target {
         Target::ColmapText,
         Target::ColmapBinary,
         Target::ProjMatrix,
+        Target::CaptureTransforms,
     ];
 
     /// The target's name on the command line.
@@ -83,6 +86,7 @@ impl Target {
             Target::ColmapText => "colmap-text",
             Target::ColmapBinary => "colmap-binary",
             Target::ProjMatrix => "projmatrix",
+            Target::CaptureTransforms => "capture-transforms",
         }
     }
 
@@ -146,7 +150,8 @@ impl Harness {
             | Target::MetaData
             | Target::ColmapText
             | Target::ColmapBinary
-            | Target::ProjMatrix => {
+            | Target::ProjMatrix
+            | Target::CaptureTransforms => {
                 let opts = nef_data::LoadOptions {
                     load_alpha: true,
                     edges: nef_data::EdgeMaps::Auto(nef_data::EdgeDetector::default()),

@@ -56,7 +56,8 @@ static ALLOCATOR: Recording = Recording;
 )]
 struct Args {
     /// Only this target (ply, obj, curve-json, nef-record, transforms, meta-data,
-    /// features-yml, stats-json, checkpoint, train-state, png).
+    /// features-yml, stats-json, checkpoint, train-state, png, colmap-text, colmap-binary,
+    /// projmatrix, capture-transforms).
     #[arg(long)]
     target: Option<String>,
     /// Mutated inputs per target.

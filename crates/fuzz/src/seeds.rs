@@ -239,7 +239,10 @@ pub fn seeds(target: Target, data: Option<&Path>) -> Result<Vec<Vec<u8>>> {
             });
             out.push(png(g16.into())?);
         }
-        Target::ColmapText | Target::ColmapBinary | Target::ProjMatrix => {}
+        Target::ColmapText
+        | Target::ColmapBinary
+        | Target::ProjMatrix
+        | Target::CaptureTransforms => {}
     }
     match target {
         Target::ColmapText => {
@@ -271,6 +274,10 @@ pub fn seeds(target: Target, data: Option<&Path>) -> Result<Vec<Vec<u8>>> {
                 )?);
             }
             out.push(ring_projmatrix(1)?.into_bytes());
+        }
+        Target::CaptureTransforms => {
+            out.push(ring_transforms(false)?.into_bytes());
+            out.push(ring_transforms(true)?.into_bytes());
         }
         _ => {}
     }
@@ -320,6 +327,52 @@ fn ring_model() -> Result<nef_data::colmap::ColmapModel> {
             .collect(),
         points: Vec::new(),
     })
+}
+
+/// The ring cameras as `transforms.json`: shared intrinsics, or (with `per_frame`) each
+/// frame's own with an OPENCV lens.
+fn ring_transforms(per_frame: bool) -> Result<String> {
+    use nef_data::{CaptureTransforms, CaptureTransformsFrame, TransformsIntrinsics};
+    let (f, c) = (ring_focal(), 0.5 * f64::from(SIDE));
+    let k = TransformsIntrinsics {
+        fl_x: Some(f),
+        fl_y: Some(f),
+        cx: Some(c),
+        cy: Some(c),
+        w: Some(f64::from(SIDE)),
+        h: Some(f64::from(SIDE)),
+        k1: per_frame.then_some(-0.05),
+        p1: per_frame.then_some(1e-3),
+        ..TransformsIntrinsics::default()
+    };
+    let frames = ring_poses()?
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let m = p.to_matrix(nef_geometry::Convention::OpenGl);
+            CaptureTransformsFrame {
+                file_path: format!("images/{i:03}.png"),
+                transform_matrix: (0..4)
+                    .map(|r| (0..4).map(|c| Some(m[(r, c)])).collect())
+                    .collect(),
+                intrinsics: if per_frame {
+                    k.clone()
+                } else {
+                    TransformsIntrinsics::default()
+                },
+            }
+        })
+        .collect();
+    let t = CaptureTransforms {
+        camera_model: per_frame.then(|| "OPENCV".into()),
+        intrinsics: if per_frame {
+            TransformsIntrinsics::default()
+        } else {
+            k
+        },
+        frames,
+    };
+    Ok(serde_json::to_string_pretty(&t)?)
 }
 
 /// Ring camera `k` as `.projmatrix` text.
@@ -568,6 +621,12 @@ pub(crate) fn prepare_scratch(target: Target, dir: &Path, data: Option<&Path>) -
                 )?;
             }
             dir.join("cameras/001.projmatrix")
+        }
+        Target::CaptureTransforms => {
+            for k in 0..FRAMES {
+                save(photo(k), dir.join(format!("images/{k:03}.png")))?;
+            }
+            dir.join("transforms.json")
         }
         Target::Checkpoint => dir.join("field.nef"),
         Target::TrainState => dir.join("state"),

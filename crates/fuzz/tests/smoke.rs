@@ -141,3 +141,7 @@ fn colmap_binary() {
 fn projmatrix() {
     fuzz(Target::ProjMatrix);
 }
+#[test]
+fn capture_transforms() {
+    fuzz(Target::CaptureTransforms);
+}

@@ -21,6 +21,8 @@ pub enum CaptureLayout {
     ColmapBinary,
     /// `cameras/NNN.projmatrix` (no distortion).
     ProjMatrix,
+    /// instant-ngp / nerfstudio `transforms.json` (shared intrinsics, OPENCV distortion).
+    Transforms,
 }
 
 /// How to write a capture.
@@ -29,7 +31,7 @@ pub struct CaptureOptions {
     /// The camera files.
     pub layout: CaptureLayout,
     /// Lens distortion the photographs are taken through (an OPENCV camera), or none (a
-    /// PINHOLE camera). COLMAP only.
+    /// PINHOLE camera). COLMAP and `transforms.json` only.
     pub distortion: Option<Distortion>,
     /// The scene's world frame to the capture's: the model's poses and `gt/curves.json`
     /// are in the capture's frame.
@@ -137,6 +139,8 @@ fn write_into(scene: &GeneratedScene, dir: &Path, opts: &CaptureOptions) -> Resu
             let p = cams.join(format!("{i:03}.projmatrix"));
             nef_io::write_atomic(&p, |w| w.write_all(text.as_bytes()))?;
         }
+    } else if opts.layout == CaptureLayout::Transforms {
+        write_transforms(scene, dir, opts)?;
     } else {
         write_model(scene, dir, opts)?;
     }
@@ -146,6 +150,53 @@ fn write_into(scene: &GeneratedScene, dir: &Path, opts: &CaptureOptions) -> Resu
         .curves
         .map_points(|p| s.apply(p))
         .write_json(dir.join("gt").join("curves.json"))?;
+    Ok(())
+}
+
+/// The `transforms.json` of the capture.
+fn write_transforms(
+    scene: &GeneratedScene,
+    dir: &Path,
+    opts: &CaptureOptions,
+) -> Result<(), SynthError> {
+    use nef_data::{CaptureTransforms, CaptureTransformsFrame, TransformsIntrinsics};
+    let k = scene.train_cameras[0].intrinsics;
+    let d = opts.distortion.unwrap_or_default();
+    let mut frames = Vec::new();
+    for (i, cam) in scene.train_cameras.iter().enumerate() {
+        let pose = opts.to_capture.apply_pose(&cam.pose)?;
+        let m = pose.to_matrix(nef_geometry::Convention::OpenGl);
+        frames.push(CaptureTransformsFrame {
+            file_path: format!("images/{i:03}.png"),
+            transform_matrix: (0..4)
+                .map(|r| (0..4).map(|c| Some(m[(r, c)])).collect())
+                .collect(),
+            intrinsics: TransformsIntrinsics::default(),
+        });
+    }
+    let t = CaptureTransforms {
+        camera_model: Some("OPENCV".into()),
+        intrinsics: TransformsIntrinsics {
+            fl_x: Some(k.fx),
+            fl_y: Some(k.fy),
+            cx: Some(k.cx),
+            cy: Some(k.cy),
+            w: Some(f64::from(k.width)),
+            h: Some(f64::from(k.height)),
+            camera_angle_x: None,
+            k1: Some(d.k1),
+            k2: Some(d.k2),
+            p1: Some(d.p1),
+            p2: Some(d.p2),
+        },
+        frames,
+    };
+    let p = dir.join("transforms.json");
+    let text = serde_json::to_string_pretty(&t).map_err(|e| SynthError::Parse {
+        path: p.clone(),
+        detail: e.to_string(),
+    })?;
+    nef_io::write_atomic(&p, |w| w.write_all(text.as_bytes()))?;
     Ok(())
 }
 
@@ -230,6 +281,7 @@ mod tests {
             (CaptureLayout::ColmapText, None),
             (CaptureLayout::ColmapBinary, Some(lens)),
             (CaptureLayout::ProjMatrix, None),
+            (CaptureLayout::Transforms, Some(lens)),
         ] {
             let binary = format!("{layout:?}");
             let opts = CaptureOptions {
@@ -249,10 +301,10 @@ mod tests {
                 },
             )
             .unwrap();
-            let want_layout = if layout == CaptureLayout::ProjMatrix {
-                Layout::ProjMatrix
-            } else {
-                Layout::Colmap
+            let want_layout = match layout {
+                CaptureLayout::ProjMatrix => Layout::ProjMatrix,
+                CaptureLayout::Transforms => Layout::Transforms,
+                _ => Layout::Colmap,
             };
             assert_eq!(loaded.layout, want_layout);
             assert_eq!(loaded.edge_origin, EdgeOrigin::DetectedPhoto);

@@ -12,6 +12,7 @@ pub(crate) mod colmap;
 pub(crate) mod emap;
 pub mod nerf;
 pub(crate) mod projmatrix;
+pub mod transforms;
 
 /// On-disk scene layout.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -25,6 +26,9 @@ pub enum Layout {
     /// `cameras/*.projmatrix` (3x4 projection matrices) and `images/`, in the capture's own
     /// frame.
     ProjMatrix,
+    /// instant-ngp / nerfstudio: one `transforms.json` (OpenGL camera-to-world, shared or
+    /// per-frame intrinsics with distortion), in the capture's own frame.
+    Transforms,
 }
 
 /// A layout reader: how to recognise its folders and read their camera file.
@@ -51,6 +55,11 @@ const READERS: &[Reader] = &[
         layout: Layout::Colmap,
         detect: colmap::detect,
         parse: colmap::parse,
+    },
+    Reader {
+        layout: Layout::Transforms,
+        detect: transforms::detect,
+        parse: transforms::parse,
     },
     Reader {
         layout: Layout::ProjMatrix,
