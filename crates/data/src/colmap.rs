@@ -368,6 +368,20 @@ impl ColmapModel {
         }
     }
 
+    /// The positions in `points3D` of the model in `dir` (text or binary, whichever is
+    /// there), without reading the cameras or images; `None` when there is none.
+    pub(crate) fn read_points(dir: &Path) -> Option<Result<Vec<[f64; 3]>, DataError>> {
+        let text = dir.join(ModelForm::Text.file("points3D"));
+        let bin = dir.join(ModelForm::Binary.file("points3D"));
+        if text.is_file() {
+            Some(parse_points_text(&text))
+        } else if bin.is_file() {
+            Some(parse_points_bin(&bin))
+        } else {
+            None
+        }
+    }
+
     /// Reads the model's files in `form` (`points3D` only when it is there).
     pub fn read_form(dir: &Path, form: ModelForm) -> Result<Self, DataError> {
         type Parse<T> = fn(&Path) -> Result<Vec<T>, DataError>;

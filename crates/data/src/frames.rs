@@ -75,6 +75,28 @@ pub(crate) struct Parsed {
     pub capture: Option<CaptureHint>,
 }
 
+impl Parsed {
+    /// The frames of a capture in its own world frame, to be normalised once the views are
+    /// loaded (the box and the depth range are placeholders until then).
+    pub(crate) fn capture(
+        json_path: PathBuf,
+        frames: Vec<FrameSpec>,
+        skipped: Vec<SkippedView>,
+        points: Vec<nalgebra::Point3<f64>>,
+    ) -> Result<Self, DataError> {
+        Ok(Self {
+            json_path,
+            frames,
+            skipped,
+            bounds: Aabb::cube(0.0, 1.0)?,
+            near: 0.0,
+            far: 1.0,
+            world_to_gt: None,
+            capture: Some(CaptureHint { points }),
+        })
+    }
+}
+
 /// What a capture offers for finding its region of interest.
 #[derive(Debug, Default)]
 pub(crate) struct CaptureHint {

@@ -27,6 +27,7 @@ use serde::{Deserialize, Serialize};
 use crate::DataError;
 
 pub use llff::{LLFF_IMAGE_DIRS, llff_image_files};
+pub(crate) use llff::{poses_bounds, row_intrinsics, row_pose};
 pub use neus::{
     DecomposedCamera, NEUS_CAMERA_FILES, decompose_projection, dtu_image_files, dtu_mask_path,
 };

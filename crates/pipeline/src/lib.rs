@@ -17,7 +17,7 @@ use nef_points::{ExtractConfig, ExtractStats, Extraction};
 use nef_render::{SilhouetteFilter, TrainConfig, TrainSummary};
 use serde::{Deserialize, Serialize};
 
-pub use preview::{draw_curves_on_white, draw_curves_over_view};
+pub use preview::{draw_curves_on_white, draw_curves_over_photo, draw_curves_over_view};
 
 /// Errors of the pipeline; each wraps the failing stage's own error, which says what failed
 /// (the stage's name is in [`Stage`], not repeated in the message).
@@ -621,6 +621,23 @@ fn write_outputs(
         let v = &scene.views[k * scene.views.len() / n.max(1)];
         let img = draw_curves_over_view(&v.camera, &v.edge, curves);
         save_png(&img, &staging.path(&format!("preview_view_{k}.png")))?;
+        // Photographs: the curves over the photograph too (read again when it was not kept;
+        // a lens's distortion is not removed there).
+        if scene.capture.is_some() {
+            let photo = match &v.rgb {
+                Some(rgb) => Some(std::borrow::Cow::Borrowed(rgb)),
+                None if scene.edge_origin == EdgeOrigin::DetectedPhoto => {
+                    nef_data::load_rgb(&v.edge_path)
+                        .ok()
+                        .map(std::borrow::Cow::Owned)
+                }
+                None => None,
+            };
+            if let Some(rgb) = photo {
+                let img = draw_curves_over_photo(&v.camera, &rgb, curves);
+                save_png(&img, &staging.path(&format!("preview_photo_{k}.png")))?;
+            }
+        }
     }
     if n > 0 {
         let cams =

@@ -1,4 +1,5 @@
-//! Preview images: curves projected over an input edge map, and curves on white.
+//! Preview images: curves projected over an input edge map or photograph, and curves on
+//! white.
 
 use image::{Rgb, RgbImage};
 use nef_curves::CurveSet;
@@ -34,14 +35,36 @@ fn colour(i: usize) -> Rgb<u8> {
 /// The curves, one colour each, projected over the view's edge map (shown dark gray with
 /// light edges) at the edge map's resolution.
 pub fn draw_curves_over_view(camera: &Camera, edge: &EdgeMap, curves: &CurveSet) -> RgbImage {
-    let mut img = RgbImage::from_fn(edge.width, edge.height, |i, j| {
+    let img = RgbImage::from_fn(edge.width, edge.height, |i, j| {
         let v = (30.0 + 150.0 * edge.get(i, j).clamp(0.0, 1.0)) as u8;
         Rgb([v, v, v])
     });
-    let cam = if camera.intrinsics.width == edge.width && camera.intrinsics.height == edge.height {
+    draw_over(img, camera, curves)
+}
+
+/// The curves, one colour each, projected over the view's photograph (dimmed so the
+/// curves stand out) at the photograph's resolution.
+pub fn draw_curves_over_photo(
+    camera: &Camera,
+    photo: &nef_data::RgbImage,
+    curves: &CurveSet,
+) -> RgbImage {
+    let img = RgbImage::from_fn(photo.width, photo.height, |i, j| {
+        let p = photo.get(i, j);
+        Rgb(std::array::from_fn(|c| {
+            (20.0 + 160.0 * (p[c] * p[3]).clamp(0.0, 1.0)) as u8
+        }))
+    });
+    draw_over(img, camera, curves)
+}
+
+/// Draws the curves seen from `camera` (scaled to the image) over `img`.
+fn draw_over(mut img: RgbImage, camera: &Camera, curves: &CurveSet) -> RgbImage {
+    let (w, h) = img.dimensions();
+    let cam = if camera.intrinsics.width == w && camera.intrinsics.height == h {
         *camera
     } else {
-        match camera.scaled(edge.width, edge.height) {
+        match camera.scaled(w, h) {
             Ok(c) => c,
             Err(_) => return img,
         }

@@ -964,6 +964,52 @@ mod tests {
     }
 
     #[test]
+    fn llff_scene_loads_as_a_capture_with_the_radiance_readers_rays() {
+        let spec = spec(RadianceLayout::Llff, 20);
+        let (tmp, radiance) = write_and_load(&spec);
+        let dir = tmp.path().join("scene");
+        let loaded = nef_data::load_scene(
+            &dir,
+            &nef_data::LoadOptions {
+                load_rgb: true,
+                edges: nef_data::EdgeMaps::Auto(nef_data::EdgeDetector::default()),
+                ..nef_data::LoadOptions::default()
+            },
+        )
+        .unwrap();
+        assert_eq!(loaded.layout, nef_data::Layout::Llff);
+        assert_eq!(loaded.edge_origin, nef_data::EdgeOrigin::DetectedPhoto);
+        assert_eq!(loaded.views.len(), 20);
+        let capture = loaded.capture.unwrap();
+        // No sparse points: the region comes from the views' depth bounds.
+        assert_eq!(capture.roi_source, nef_data::RoiSource::Points);
+        for (view, rv) in loaded.views.iter().zip(&radiance.views) {
+            let pose = capture.to_train.apply_pose(&rv.pose).unwrap();
+            let want = nef_geometry::Camera::new(rv.intrinsics, pose);
+            for (i, j) in [(0, 0), (63, 0), (17, 40), (63, 47)] {
+                let (a, b) = (view.camera.ray(i, j), want.ray(i, j));
+                assert!(
+                    (a.origin - b.origin).norm() < 1e-9,
+                    "{} ({i}, {j})",
+                    view.name
+                );
+                assert!((a.dir - b.dir).norm() < 1e-9, "{} ({i}, {j})", view.name);
+            }
+        }
+        // The region holds the object (in the capture's frame, the object's own).
+        let object = build(&spec.object_spec().unwrap()).unwrap();
+        let roi = [capture.roi.min, capture.roi.max];
+        for c in &object.curves.curves {
+            for p in c.sample_uniform_t(5) {
+                assert!(
+                    (0..3).all(|a| roi[0][a] - 1e-9 <= p[a] && p[a] <= roi[1][a] + 1e-9),
+                    "{p} outside {roi:?}"
+                );
+            }
+        }
+    }
+
+    #[test]
     fn llff_scene_loads_with_the_llff_split_and_its_cameras() {
         let spec = spec(RadianceLayout::Llff, 20);
         let (tmp, scene) = write_and_load(&spec);

@@ -37,6 +37,17 @@ fn a_colmap_capture_of_photographs_reconstructs_in_its_own_frame() {
     assert!(report.metrics.is_some(), "{:?}", report.metrics_reason);
     let rep = ReconstructReport::read(out.join("report.json")).unwrap();
     assert_eq!(rep.capture, Some(frame));
+    // The curves over the photographs, as over the edge maps.
+    if cfg.previews > 0 {
+        let photo = image::open(out.join("preview_photo_0.png"))
+            .unwrap()
+            .to_rgb8();
+        let view = image::open(out.join("preview_view_0.png"))
+            .unwrap()
+            .to_rgb8();
+        assert_eq!(photo.dimensions(), view.dimensions());
+        assert_ne!(photo.as_raw(), view.as_raw());
+    }
     // Back in the object's own frame the box's edges score as from renders.
     let curves = CurveSet::read_json(out.join("curves.json")).unwrap();
     let back = opts.to_capture.inverse();

@@ -5,11 +5,11 @@
 
 use std::path::{Path, PathBuf};
 
-use nef_geometry::{Aabb, Point3};
+use nef_geometry::Point3;
 
 use crate::DataError;
 use crate::colmap::{ColmapModel, find_model};
-use crate::frames::{CameraSpec, CaptureHint, FrameSpec, Parsed, split_frames};
+use crate::frames::{CameraSpec, FrameSpec, Parsed, split_frames};
 use crate::options::{LoadOptions, Split};
 
 /// The photographs' folder.
@@ -84,17 +84,7 @@ pub(crate) fn parse(root: &Path, opts: &LoadOptions) -> Result<Parsed, DataError
         .iter()
         .map(|&[x, y, z]| Point3::new(x, y, z))
         .collect();
-    Ok(Parsed {
-        json_path: images_file,
-        frames,
-        skipped,
-        // Replaced once the region of interest is known.
-        bounds: Aabb::cube(0.0, 1.0)?,
-        near: 0.0,
-        far: 1.0,
-        world_to_gt: None,
-        capture: Some(CaptureHint { points }),
-    })
+    Parsed::capture(images_file, frames, skipped, points)
 }
 
 /// `edges/NAME.png` for image `NAME.ext`.

@@ -10,6 +10,7 @@ use crate::options::LoadOptions;
 
 pub(crate) mod colmap;
 pub(crate) mod emap;
+pub(crate) mod llff;
 pub mod nerf;
 pub(crate) mod projmatrix;
 pub mod transforms;
@@ -26,6 +27,8 @@ pub enum Layout {
     /// `cameras/*.projmatrix` (3x4 projection matrices) and `images/`, in the capture's own
     /// frame.
     ProjMatrix,
+    /// LLFF: `poses_bounds.npy` and `images_8/`, in the capture's own frame (COLMAP's).
+    Llff,
     /// instant-ngp / nerfstudio: one `transforms.json` (OpenGL camera-to-world, shared or
     /// per-frame intrinsics with distortion), in the capture's own frame.
     Transforms,
@@ -55,6 +58,11 @@ const READERS: &[Reader] = &[
         layout: Layout::Colmap,
         detect: colmap::detect,
         parse: colmap::parse,
+    },
+    Reader {
+        layout: Layout::Llff,
+        detect: llff::detect,
+        parse: llff::parse,
     },
     Reader {
         layout: Layout::Transforms,

@@ -9,11 +9,11 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use nalgebra::Matrix3x4;
-use nef_geometry::{Aabb, GeometryError, Intrinsics};
+use nef_geometry::{GeometryError, Intrinsics};
 
 use crate::DataError;
 use crate::colmap::Distortion;
-use crate::frames::{CameraSpec, CaptureHint, FrameSpec, Parsed, SkippedView, split_frames};
+use crate::frames::{CameraSpec, FrameSpec, Parsed, SkippedView, split_frames};
 use crate::options::{LoadOptions, Split};
 use crate::radiance::decompose_projection;
 
@@ -199,16 +199,7 @@ pub(crate) fn parse(root: &Path, opts: &LoadOptions) -> Result<Parsed, DataError
     }
     skipped.extend(unpaired);
     skipped.sort_by_key(|s| s.frame);
-    Ok(Parsed {
-        json_path: cam_dir,
-        frames,
-        skipped,
-        bounds: Aabb::cube(0.0, 1.0)?,
-        near: 0.0,
-        far: 1.0,
-        world_to_gt: None,
-        capture: Some(CaptureHint::default()),
-    })
+    Parsed::capture(cam_dir, frames, skipped, Vec::new())
 }
 
 fn frame_spec(root: &Path, index: usize, img: &Path, cam: &Path) -> Result<FrameSpec, DataError> {

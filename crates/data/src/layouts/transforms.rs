@@ -8,12 +8,12 @@
 use std::path::{Component, Path, PathBuf};
 
 use nalgebra::Matrix4;
-use nef_geometry::{Aabb, Convention, Intrinsics, Pose};
+use nef_geometry::{Convention, Intrinsics, Pose};
 use serde::{Deserialize, Serialize};
 
 use crate::DataError;
 use crate::colmap::Distortion;
-use crate::frames::{CameraSpec, CaptureHint, FrameSpec, Parsed, frame_name, split_frames};
+use crate::frames::{CameraSpec, FrameSpec, Parsed, frame_name, split_frames};
 use crate::json::{JsonMatrix, read_json, to_matrix};
 use crate::options::{LoadOptions, Split};
 
@@ -146,17 +146,7 @@ pub(crate) fn parse(root: &Path, opts: &LoadOptions) -> Result<Parsed, DataError
         })
         .collect();
     let (frames, skipped) = split_frames(results, opts.strict)?;
-    Ok(Parsed {
-        json_path,
-        frames,
-        skipped,
-        // Replaced once the region of interest is known.
-        bounds: Aabb::cube(0.0, 1.0)?,
-        near: 0.0,
-        far: 1.0,
-        world_to_gt: None,
-        capture: Some(CaptureHint { points: Vec::new() }),
-    })
+    Parsed::capture(json_path, frames, skipped, Vec::new())
 }
 
 fn frame_spec(

@@ -18,7 +18,7 @@ pub const LLFF_IMAGE_DIRS: [&str; 2] = ["images_8", "images"];
 const FACTOR: f64 = 8.0;
 
 /// `poses_bounds.npy` as rows of 17 numbers.
-fn poses_bounds(dir: &Path) -> Result<(PathBuf, Vec<[f64; 17]>), DataError> {
+pub(crate) fn poses_bounds(dir: &Path) -> Result<(PathBuf, Vec<[f64; 17]>), DataError> {
     let path = dir.join("poses_bounds.npy");
     let a = read_npy_f64(&path)?;
     let [_, 17] = a.shape[..] else {
@@ -100,11 +100,30 @@ pub fn llff_image_files(dir: &Path) -> Result<Vec<PathBuf>, DataError> {
 
 /// The OpenCV camera-to-world pose of a row: LLFF's rotation columns are [down, right,
 /// backwards], so OpenCV's [right, down, forward] are [col1, col0, -col2].
-fn row_pose(row: &[f64; 17]) -> Result<Pose, nef_geometry::GeometryError> {
+pub(crate) fn row_pose(row: &[f64; 17]) -> Result<Pose, nef_geometry::GeometryError> {
     let m = |i: usize, j: usize| row[5 * i + j];
     let col = |j: usize| Vector3::new(m(0, j), m(1, j), m(2, j));
     let r = Matrix3::from_columns(&[col(1), col(0), -col(2)]);
     Pose::from_rotation_translation(&r, &col(3), Convention::OpenCv)
+}
+
+/// The pinhole camera of a row for an image of `width x height`: hwf are of the full-size
+/// photos, the images a reduction of them; the principal point is the image centre.
+pub(crate) fn row_intrinsics(
+    row: &[f64; 17],
+    width: u32,
+    height: u32,
+) -> Result<Intrinsics, nef_geometry::GeometryError> {
+    let (full_w, f) = (row[9], row[14]);
+    let focal = f * f64::from(width) / full_w;
+    Intrinsics::new(
+        focal,
+        focal,
+        0.5 * f64::from(width),
+        0.5 * f64::from(height),
+        width,
+        height,
+    )
 }
 
 pub(super) fn load(dir: &Path, opts: &RadianceOptions) -> Result<Loaded, DataError> {
@@ -132,21 +151,12 @@ pub(super) fn load(dir: &Path, opts: &RadianceOptions) -> Result<Loaded, DataErr
                     detail: format!("{}x{}, the other images are {w}x{h}", img.width, img.height),
                 });
             }
-            // hwf are of the full-size photos; the images are 1/8 of them.
-            let (full_w, f) = (row[9], row[14]);
-            let focal = f * f64::from(img.width) / full_w;
-            let intrinsics = Intrinsics::new(
-                focal,
-                focal,
-                0.5 * f64::from(img.width),
-                0.5 * f64::from(img.height),
-                img.width,
-                img.height,
-            )
-            .map_err(|source| DataError::BadIntrinsics {
-                path: pb_path.clone(),
-                frame: index,
-                source,
+            let intrinsics = row_intrinsics(row, img.width, img.height).map_err(|source| {
+                DataError::BadIntrinsics {
+                    path: pb_path.clone(),
+                    frame: index,
+                    source,
+                }
             })?;
             Ok(RadianceView {
                 name: name.clone(),
