@@ -28,7 +28,19 @@ pub struct SynthArgs {
     /// into `--output`.
     #[arg(long, value_enum, value_name = "LAYOUT", requires = "output")]
     pub radiance: Option<RadianceLayoutArg>,
-    /// The radiance scene's folder.
+    /// Instead of the suite, write the first suite object (or the first whose name contains
+    /// `--filter`) as a photo capture in this layout into `--output`: opaque photographs over
+    /// random backgrounds, cameras in a world frame of their own, ground truth in that frame
+    /// (`gt/curves.json`). `nef reconstruct --scene DIR` runs on it.
+    #[arg(
+        long,
+        value_enum,
+        value_name = "LAYOUT",
+        requires = "output",
+        conflicts_with = "radiance"
+    )]
+    pub capture: Option<CaptureLayoutArg>,
+    /// The radiance scene's or the capture's folder.
     #[arg(short, long, value_name = "DIR")]
     pub output: Option<PathBuf>,
     /// The radiance scene's image size (default: LLFF 504x378, NeuS 400x300).
@@ -40,6 +52,61 @@ pub struct SynthArgs {
 pub enum RadianceLayoutArg {
     Llff,
     Neus,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum CaptureLayoutArg {
+    /// A COLMAP text model in `sparse/0/`.
+    ColmapText,
+    /// A COLMAP binary model in `sparse/0/`.
+    ColmapBinary,
+    /// instant-ngp / nerfstudio `transforms.json`.
+    Transforms,
+    /// `cameras/NNN.projmatrix`.
+    Projmatrix,
+}
+
+fn write_capture(args: &SynthArgs, layout: CaptureLayoutArg, out: &std::path::Path) -> Result<()> {
+    let suite = nef_synth::Suite::read(&args.suite)
+        .with_context(|| format!("reading the suite {}", args.suite.display()))?;
+    suite.check()?;
+    let entry = suite
+        .objects
+        .iter()
+        .find(|e| {
+            args.filter
+                .as_ref()
+                .is_none_or(|f| e.spec.name.contains(f.as_str()))
+        })
+        .with_context(|| {
+            format!(
+                "no object of {} matches --filter {:?}",
+                args.suite.display(),
+                args.filter.as_deref().unwrap_or_default()
+            )
+        })?;
+    let g = nef_synth::generate_cached(&entry.spec, &suite.render, &args.cache)
+        .with_context(|| format!("generating {}", entry.spec.name))?;
+    let layout = match layout {
+        CaptureLayoutArg::ColmapText => nef_synth::CaptureLayout::ColmapText,
+        CaptureLayoutArg::ColmapBinary => nef_synth::CaptureLayout::ColmapBinary,
+        CaptureLayoutArg::Transforms => nef_synth::CaptureLayout::Transforms,
+        CaptureLayoutArg::Projmatrix => nef_synth::CaptureLayout::ProjMatrix,
+    };
+    let opts = nef_synth::CaptureOptions {
+        layout,
+        ..nef_synth::CaptureOptions::default()
+    };
+    nef_synth::write_capture(&g, out, &opts)
+        .with_context(|| format!("writing the capture {}", out.display()))?;
+    println!(
+        "wrote {} ({}, {} views, {:?})",
+        out.display(),
+        entry.spec.name,
+        g.train_cameras.len(),
+        opts.layout
+    );
+    Ok(())
 }
 
 fn write_radiance(
@@ -72,6 +139,9 @@ fn write_radiance(
 }
 
 pub fn run(args: &SynthArgs) -> Result<()> {
+    if let (Some(layout), Some(out)) = (args.capture, &args.output) {
+        return write_capture(args, layout, out);
+    }
     if let (Some(layout), Some(out)) = (args.radiance, &args.output) {
         return write_radiance(layout, out, args.size.as_deref());
     }
