@@ -71,6 +71,27 @@ pub struct ExtractArgs {
     pub json: bool,
 }
 
+impl ExtractArgs {
+    /// Refuses an output path whose folder does not exist (before any checkpoint is read).
+    fn check_output_dir(&self) -> Result<()> {
+        if let Some(dir) = self.output.parent().filter(|d| !d.as_os_str().is_empty())
+            && !dir.is_dir()
+        {
+            bail!("output folder {} does not exist", dir.display());
+        }
+        Ok(())
+    }
+
+    /// The PLY encoding asked for.
+    fn encoding(&self) -> PlyEncoding {
+        if self.binary {
+            PlyEncoding::BinaryLittleEndian
+        } else {
+            PlyEncoding::Ascii
+        }
+    }
+}
+
 fn parse_method(s: &str) -> Result<Method, String> {
     s.parse::<Method>().map_err(|e| e.to_string())
 }
@@ -137,11 +158,7 @@ pub fn run(args: &ExtractArgs, quiet: bool) -> Result<()> {
     }
     // Everything the user typed is checked before the (possibly large) checkpoint is read.
     cfg.validate()?;
-    if let Some(dir) = args.output.parent().filter(|d| !d.as_os_str().is_empty())
-        && !dir.is_dir()
-    {
-        bail!("output folder {} does not exist", dir.display());
-    }
+    args.check_output_dir()?;
     let (field, meta) = nef_field::AnyField::load(&args.field)
         .with_context(|| format!("loading the field checkpoint {}", args.field.display()))?;
     let kind = field.spec().kind();
@@ -170,11 +187,7 @@ pub fn run(args: &ExtractArgs, quiet: bool) -> Result<()> {
     let out = nef_points::extract(&field, &bounds, &cfg, Some(&progress));
     bar.finish_and_clear();
     let out = out.with_context(|| format!("extracting points from {}", args.field.display()))?;
-    let encoding = if args.binary {
-        PlyEncoding::BinaryLittleEndian
-    } else {
-        PlyEncoding::Ascii
-    };
+    let encoding = args.encoding();
     nef_cloud::write_ply(&args.output, &out.cloud, Frame::World, encoding)?;
     let total = t0.elapsed().as_secs_f64();
     let s = &out.stats;
@@ -230,11 +243,7 @@ fn run_radiance(args: &ExtractArgs, quiet: bool) -> Result<()> {
     }
     surface.validate()?;
     let creases_path = args.output.with_extension("creases.ply");
-    if let Some(dir) = args.output.parent().filter(|d| !d.as_os_str().is_empty())
-        && !dir.is_dir()
-    {
-        bail!("output folder {} does not exist", dir.display());
-    }
+    args.check_output_dir()?;
     let ckpt =
         nef_field::RadianceCheckpoint::<nef_pipeline::radiance::RadianceMeta>::load(&args.field)
             .with_context(|| format!("loading the radiance checkpoint {}", args.field.display()))?;
@@ -256,11 +265,7 @@ fn run_radiance(args: &ExtractArgs, quiet: bool) -> Result<()> {
     let out = density_edges(&ckpt, &cfg);
     spinner.finish_and_clear();
     let out = out.with_context(|| format!("surface edges of {}", args.field.display()))?;
-    let encoding = if args.binary {
-        PlyEncoding::BinaryLittleEndian
-    } else {
-        PlyEncoding::Ascii
-    };
+    let encoding = args.encoding();
     nef_cloud::write_ply(&args.output, &out.surface, Frame::World, encoding)?;
     nef_cloud::write_ply(&creases_path, &out.creases, Frame::World, encoding)?;
     if let (Some(path), Some(curves)) = (&args.curves, &out.curves) {

@@ -348,19 +348,13 @@ fn ring_transforms(per_frame: bool) -> Result<String> {
     let frames = ring_poses()?
         .iter()
         .enumerate()
-        .map(|(i, p)| {
-            let m = p.to_matrix(nef_geometry::Convention::OpenGl);
-            CaptureTransformsFrame {
-                file_path: format!("images/{i:03}.png"),
-                transform_matrix: (0..4)
-                    .map(|r| (0..4).map(|c| Some(m[(r, c)])).collect())
-                    .collect(),
-                intrinsics: if per_frame {
-                    k.clone()
-                } else {
-                    TransformsIntrinsics::default()
-                },
-            }
+        .map(|(i, p)| CaptureTransformsFrame {
+            intrinsics: if per_frame {
+                k.clone()
+            } else {
+                TransformsIntrinsics::default()
+            },
+            ..CaptureTransformsFrame::from_pose(format!("images/{i:03}.png"), p)
         })
         .collect();
     let t = CaptureTransforms {

@@ -7,7 +7,9 @@ use nef_cloud::PointCloud;
 use nef_curves::{CurveFitter, CurveSet, FitConfig, NefFitter};
 use nef_field::{RadianceCheckpoint, RadianceField, RadianceGrid, RadianceSample};
 use nef_geometry::{Aabb, Point3, Vector3};
-use nef_points::{Grid, SurfaceConfig, SurfaceEdges, SurfaceStats, Volume, surface_edges};
+use nef_points::{
+    Grid, SurfaceConfig, SurfaceEdges, SurfacePoint, SurfaceStats, Volume, surface_edges,
+};
 use serde::{Deserialize, Serialize};
 
 use crate::PipelineError;
@@ -146,18 +148,7 @@ pub fn density_edges(
         .map_err(nef_points::PointsError::from)?,
     };
     let grid = Grid::new(&bounds, cfg.surface.resolution)?;
-    let need = cfg.surface.memory_needed(&grid);
-    if need > cfg.surface.memory_budget {
-        return Err(nef_points::PointsError::MemoryBudget {
-            nx: grid.dims[0],
-            ny: grid.dims[1],
-            nz: grid.dims[2],
-            method: cfg.surface.method.name().into(),
-            needed_mib: need.div_ceil(1 << 20),
-            budget_mib: cfg.surface.memory_budget >> 20,
-        }
-        .into());
-    }
+    cfg.surface.check_memory(&grid)?;
     let t0 = std::time::Instant::now();
     let volume = Volume::from_density(grid, &|pos, out| field.density(pos, out));
     let seconds_voxelise = t0.elapsed().as_secs_f64();
@@ -166,43 +157,38 @@ pub fn density_edges(
 
     let (map, world) = world_map(&ckpt.meta);
     let colours = surface_colours(&field, &edges, grid.cell);
-    let mapped: Vec<Option<(Point3<f64>, Vector3<f64>)>> = edges
-        .points
-        .iter()
-        .map(|p| {
-            let q = map(&p.position)?;
-            let n = map_normal(&*map, &p.position, &p.normal, grid.cell * 0.25)?;
-            Some((q, n))
+    let (world_edges, kept) = edges.filter_map(|p| {
+        Some(SurfacePoint {
+            position: map(&p.position)?,
+            normal: map_normal(&*map, &p.position, &p.normal, grid.cell * 0.25)?,
+            ..*p
         })
-        .collect();
-    let dropped_far = mapped.iter().filter(|m| m.is_none()).count();
-    let cloud_of = |idx: &mut dyn Iterator<Item = usize>| -> Result<PointCloud, PipelineError> {
-        let idx: Vec<usize> = idx.filter(|&i| mapped[i].is_some()).collect();
-        let get = |f: &dyn Fn(usize) -> f64| idx.iter().map(|&i| f(i)).collect::<Vec<f64>>();
-        let m = |i: usize| mapped[i].unwrap_or_default();
-        Ok(PointCloud::new(idx.iter().map(|&i| m(i).0).collect())
-            .with_property("red", get(&|i| f64::from(colours[i][0])))?
-            .with_property("green", get(&|i| f64::from(colours[i][1])))?
-            .with_property("blue", get(&|i| f64::from(colours[i][2])))?
-            .with_property("nx", get(&|i| m(i).1.x))?
-            .with_property("ny", get(&|i| m(i).1.y))?
-            .with_property("nz", get(&|i| m(i).1.z))?
-            .with_property("strength", get(&|i| f64::from(edges.points[i].strength)))?
-            .with_property("crease", get(&|i| f64::from(edges.points[i].crease)))?)
+    });
+    let dropped_far = edges.points.len() - kept.len();
+    // The field's colour as `red`, `green`, `blue` of the points `idx` of `world_edges`.
+    let with_colour = |mut cloud: PointCloud, idx: &[usize]| -> Result<PointCloud, PipelineError> {
+        for (c, name) in ["red", "green", "blue"].into_iter().enumerate() {
+            let v = idx
+                .iter()
+                .map(|&i| f64::from(colours[kept[i]][c]))
+                .collect();
+            cloud.set_property(name, v)?;
+        }
+        Ok(cloud)
     };
-    let surface = cloud_of(&mut (0..edges.points.len()))?;
-    let creases = cloud_of(&mut edges.creases.iter().copied())?;
+    let all: Vec<usize> = (0..world_edges.points.len()).collect();
+    let surface = with_colour(world_edges.surface_cloud()?, &all)?;
+    let creases = with_colour(world_edges.crease_cloud()?, &world_edges.creases)?;
 
     let t1 = std::time::Instant::now();
     let (curves, fit_error) = match &cfg.fit {
         None => (None, None),
         Some(fc) => {
             // Fitted in the training frame (cubic cells), then mapped out.
-            let pts: Vec<Point3<f64>> = edges
+            let pts: Vec<Point3<f64>> = world_edges
                 .creases
                 .iter()
-                .filter(|&&i| mapped[i].is_some())
-                .map(|&i| edges.points[i].position)
+                .map(|&i| edges.points[kept[i]].position)
                 .collect();
             match NefFitter::new(fc.clone()).fit(&pts, &mut |_| {}) {
                 Ok(out) => (Some(out.curves.map_points(|p| map(p).unwrap_or(*p))), None),

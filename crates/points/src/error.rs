@@ -1,5 +1,28 @@
 //! The error type of `nef-points`.
 
+impl PointsError {
+    /// The refusal of a run on `grid` by `method` that needs `need` bytes, above `budget`;
+    /// `Ok` within the budget.
+    pub fn check_budget(
+        grid: &crate::Grid,
+        method: crate::Method,
+        need: u64,
+        budget: u64,
+    ) -> Result<(), Self> {
+        if need <= budget {
+            return Ok(());
+        }
+        Err(Self::MemoryBudget {
+            nx: grid.dims[0],
+            ny: grid.dims[1],
+            nz: grid.dims[2],
+            method: method.name().into(),
+            needed_mib: need.div_ceil(1 << 20),
+            budget_mib: budget >> 20,
+        })
+    }
+}
+
 /// Everything that can go wrong while extracting edge points.
 #[derive(Debug, thiserror::Error)]
 pub enum PointsError {

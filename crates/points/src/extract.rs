@@ -109,16 +109,7 @@ pub fn extract(
     cfg.validate()?;
     let grid = Grid::new(bounds, cfg.resolution)?;
     let need = estimate_memory(&grid, cfg);
-    if need > cfg.memory_budget {
-        return Err(PointsError::MemoryBudget {
-            nx: grid.dims[0],
-            ny: grid.dims[1],
-            nz: grid.dims[2],
-            method: cfg.method.name().into(),
-            needed_mib: need.div_ceil(1 << 20),
-            budget_mib: cfg.memory_budget >> 20,
-        });
-    }
+    PointsError::check_budget(&grid, cfg.method, need, cfg.memory_budget)?;
     let t0 = Instant::now();
     let mut sweep = Sweep::new(field, grid, cfg, progress);
     let candidates = sweep.run(need)?;

@@ -135,6 +135,16 @@ impl SurfaceConfig {
     pub fn memory_needed(&self, grid: &Grid) -> u64 {
         grid.cells() * (4 + 4 + 4 + 1)
     }
+
+    /// [`PointsError::MemoryBudget`] when a run on `grid` would exceed the budget.
+    pub fn check_memory(&self, grid: &Grid) -> Result<(), PointsError> {
+        PointsError::check_budget(
+            grid,
+            self.method,
+            self.memory_needed(grid),
+            self.memory_budget,
+        )
+    }
 }
 
 impl Default for SurfaceConfig {
@@ -278,6 +288,37 @@ impl SurfaceEdges {
     pub fn crease_cloud(&self) -> Result<PointCloud, PointsError> {
         cloud_of(self.creases.iter().map(|&i| &self.points[i]))
     }
+
+    /// The points `f` maps (into another frame, say), the creases among them, and the index
+    /// in `self.points` of each point kept; `f` returns `None` for a point to drop.
+    pub fn filter_map(
+        &self,
+        f: impl Fn(&SurfacePoint) -> Option<SurfacePoint>,
+    ) -> (SurfaceEdges, Vec<usize>) {
+        let mut kept = Vec::with_capacity(self.points.len());
+        let mut new_index = vec![None; self.points.len()];
+        let points = self
+            .points
+            .iter()
+            .enumerate()
+            .filter_map(|(i, p)| {
+                let q = f(p)?;
+                new_index[i] = Some(kept.len());
+                kept.push(i);
+                Some(q)
+            })
+            .collect();
+        let creases = self.creases.iter().filter_map(|&i| new_index[i]).collect();
+        let stats = self.stats.clone();
+        (
+            SurfaceEdges {
+                points,
+                creases,
+                stats,
+            },
+            kept,
+        )
+    }
 }
 
 fn cloud_of<'a>(pts: impl Iterator<Item = &'a SurfacePoint>) -> Result<PointCloud, PointsError> {
@@ -368,17 +409,7 @@ fn trilinear(values: &[f32], dims: [usize; 3], p: [f64; 3]) -> f32 {
 pub fn surface_edges(volume: &Volume, cfg: &SurfaceConfig) -> Result<SurfaceEdges, PointsError> {
     cfg.validate()?;
     let grid = volume.grid;
-    let need = cfg.memory_needed(&grid);
-    if need > cfg.memory_budget {
-        return Err(PointsError::MemoryBudget {
-            nx: grid.dims[0],
-            ny: grid.dims[1],
-            nz: grid.dims[2],
-            method: cfg.method.name().into(),
-            needed_mib: need.div_ceil(1 << 20),
-            budget_mib: cfg.memory_budget >> 20,
-        });
-    }
+    cfg.check_memory(&grid)?;
     let t0 = Instant::now();
     let [nx, ny, _] = grid.dims;
     let base = if cfg.method == Method::Sobel {

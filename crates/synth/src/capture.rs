@@ -165,14 +165,10 @@ fn write_transforms(
     let mut frames = Vec::new();
     for (i, cam) in scene.train_cameras.iter().enumerate() {
         let pose = opts.to_capture.apply_pose(&cam.pose)?;
-        let m = pose.to_matrix(nef_geometry::Convention::OpenGl);
-        frames.push(CaptureTransformsFrame {
-            file_path: format!("images/{i:03}.png"),
-            transform_matrix: (0..4)
-                .map(|r| (0..4).map(|c| Some(m[(r, c)])).collect())
-                .collect(),
-            intrinsics: TransformsIntrinsics::default(),
-        });
+        frames.push(CaptureTransformsFrame::from_pose(
+            format!("images/{i:03}.png"),
+            &pose,
+        ));
     }
     let t = CaptureTransforms {
         camera_model: Some("OPENCV".into()),

@@ -15,7 +15,7 @@ use crate::options::{LoadOptions, Split};
 /// The photographs' folder.
 pub(crate) const IMAGES_DIR: &str = "images";
 /// The optional edge maps' folder.
-pub(crate) const EDGES_DIR: &str = "edges";
+const EDGES_DIR: &str = "edges";
 
 /// A COLMAP capture has a model and an `images/` folder.
 pub(crate) fn detect(root: &Path) -> bool {
@@ -88,7 +88,7 @@ pub(crate) fn parse(root: &Path, opts: &LoadOptions) -> Result<Parsed, DataError
 }
 
 /// `edges/NAME.png` for image `NAME.ext`.
-fn edge_path(root: &Path, name: &str) -> PathBuf {
+pub(crate) fn edge_path(root: &Path, name: &str) -> PathBuf {
     root.join(EDGES_DIR)
         .join(Path::new(name).with_extension("png"))
 }

@@ -49,15 +49,10 @@ pub(crate) fn parse(root: &Path, opts: &LoadOptions) -> Result<Parsed, DataError
                     frame: index,
                     source,
                 })?;
-                let name = file
-                    .file_name()
-                    .map(std::path::PathBuf::from)
-                    .unwrap_or_default();
+                let name = file.file_name().unwrap_or_default().to_string_lossy();
                 Ok(FrameSpec {
                     index,
-                    edge_path: root
-                        .join(super::colmap::EDGES_DIR)
-                        .join(name.with_extension("png")),
+                    edge_path: super::colmap::edge_path(root, &name),
                     rgb_path: file.clone(),
                     pose,
                     camera: CameraSpec::Calibrated {

@@ -237,9 +237,7 @@ fn frame_spec(root: &Path, index: usize, img: &Path, cam: &Path) -> Result<Frame
         })?;
     Ok(FrameSpec {
         index,
-        edge_path: root
-            .join(super::colmap::EDGES_DIR)
-            .join(Path::new(&crate::frames::frame_name(img)).with_extension("png")),
+        edge_path: super::colmap::edge_path(root, &crate::frames::frame_name(img)),
         rgb_path: img.to_path_buf(),
         pose,
         camera: CameraSpec::Calibrated {

@@ -107,6 +107,21 @@ pub struct CaptureTransformsFrame {
     pub intrinsics: TransformsIntrinsics,
 }
 
+impl CaptureTransformsFrame {
+    /// The frame of the photograph at `file_path` taken from `pose`, with no intrinsics of
+    /// its own.
+    pub fn from_pose(file_path: impl Into<String>, pose: &Pose) -> Self {
+        let m = pose.to_matrix(Convention::OpenGl);
+        Self {
+            file_path: file_path.into(),
+            transform_matrix: (0..4)
+                .map(|r| (0..4).map(|c| Some(m[(r, c)])).collect())
+                .collect(),
+            intrinsics: TransformsIntrinsics::default(),
+        }
+    }
+}
+
 /// A folder with `transforms.json` (and not the NeRF layout's split files).
 pub(crate) fn detect(root: &Path) -> bool {
     root.join(TRANSFORMS_JSON).is_file()
@@ -227,12 +242,10 @@ fn frame_spec(
     {
         return Err(bad("a distortion coefficient is not finite".into()));
     }
-    let name = rgb_path.file_name().map(PathBuf::from).unwrap_or_default();
+    let name = rgb_path.file_name().unwrap_or_default().to_string_lossy();
     Ok(FrameSpec {
         index,
-        edge_path: root
-            .join(super::colmap::EDGES_DIR)
-            .join(name.with_extension("png")),
+        edge_path: super::colmap::edge_path(root, &name),
         rgb_path,
         pose,
         camera: CameraSpec::Calibrated {
@@ -303,6 +316,19 @@ mod tests {
         parse(d.path(), &LoadOptions::default())
     }
 
+    /// The error of a strict read of the folder with `text` as its `transforms.json`.
+    fn strict_error(text: &str) -> String {
+        let d = folder(text);
+        let strict = LoadOptions {
+            strict: true,
+            ..LoadOptions::default()
+        };
+        parse(d.path(), &strict)
+            .map(|_| ())
+            .unwrap_err()
+            .to_string()
+    }
+
     #[test]
     fn shared_and_per_frame_intrinsics_and_missing_images() {
         let text = format!(
@@ -352,17 +378,7 @@ mod tests {
                 r#"{{"fl_x": 10, "w": 8, "h": 6, {extra}
                     "frames": [{{"file_path": "images/0.png", "transform_matrix": {matrix}}}]}}"#
             );
-            let d = folder(&text);
-            parse(
-                d.path(),
-                &LoadOptions {
-                    strict: true,
-                    ..LoadOptions::default()
-                },
-            )
-            .map(|_| ())
-            .unwrap_err()
-            .to_string()
+            strict_error(&text)
         };
         let e = one("", "[[1,0,0],[0,1,0],[0,0,1]]");
         assert!(e.contains("transform_matrix"), "{e}");
@@ -387,17 +403,7 @@ mod tests {
         let text = format!(
             r#"{{"fl_x": 10, "frames": [{{"file_path": "images/0.png", "transform_matrix": {EYE}}}]}}"#
         );
-        let d = folder(&text);
-        let e = parse(
-            d.path(),
-            &LoadOptions {
-                strict: true,
-                ..LoadOptions::default()
-            },
-        )
-        .map(|_| ())
-        .unwrap_err()
-        .to_string();
+        let e = strict_error(&text);
         assert!(e.contains("no w"), "{e}");
         let e = parse_text(r#"{"fl_x": 1, "w": 8, "h": 6, "frames": []}"#)
             .map(|_| ())
