@@ -197,8 +197,12 @@ fn nef(r: &ReconstructReport) -> Option<&nef_eval::NefMetrics> {
     r.metrics.as_ref()?.nef.as_ref()
 }
 
+fn topo(r: &ReconstructReport) -> Option<&nef_eval::TopologyMetrics> {
+    r.metrics.as_ref()?.topology.as_ref()
+}
+
 /// Columns: name, then these (header, decimals, value).
-const COLUMNS: [(&str, usize, Metric); 18] = [
+const COLUMNS: [(&str, usize, Metric); 22] = [
     ("Acc", 2, |r, _| strict(r).map(|m| m.accuracy)),
     ("Comp", 2, |r, _| strict(r).map(|m| m.completeness)),
     ("F@.005", 1, |r, _| strict(r)?.fscore(0.005)),
@@ -209,6 +213,10 @@ const COLUMNS: [(&str, usize, Metric); 18] = [
     ("R", 3, |r, _| nef(r).map(|m| m.recall)),
     ("F", 3, |r, _| nef(r).map(|m| m.fscore)),
     ("IoU", 3, |r, _| nef(r).map(|m| m.iou)),
+    ("cP", 2, |r, _| topo(r).map(|m| m.curve_precision)),
+    ("cR", 2, |r, _| topo(r).map(|m| m.curve_recall)),
+    ("jP", 2, |r, _| topo(r).map(|m| m.junction_precision)),
+    ("jR", 2, |r, _| topo(r).map(|m| m.junction_recall)),
     ("curves", 0, |r, _| Some(r.counts.curves as f64)),
     ("t_load", 1, |r, _| Some(r.seconds.load)),
     ("t_train", 1, |r, _| Some(r.seconds.train)),
@@ -231,7 +239,8 @@ fn table(rows: &[Row], before: &Calibration, after: &Calibration) -> String {
     let _ = writeln!(
         s,
         "Strict protocol: accuracy / completeness x1000, F in percent; NEF protocol: CD, P, R, F, IoU at 0.02; \
-         times in seconds; Msmp/s: training field samples (forward and backward) per second, millions; \
+         wireframe graph: cP / cR curve precision / recall, jP / jR junction precision / recall (matches \
+         within 0.01); times in seconds; Msmp/s: training field samples (forward and backward) per second, millions; \
          g/smp: one training sample's time in random 4-byte gathers of this machine (lower is better; \
          a figure that carries across machines when training is bound by memory).\n"
     );

@@ -239,5 +239,25 @@ pub fn table(what: &str, gt: &GroundTruth, e: &Evaluation) -> String {
             );
         }
     }
+    if let Some(t) = &e.topology {
+        let _ = writeln!(
+            s,
+            "\nWireframe graph (matches within {}): curves {} ours / {} GT, junctions {} ours / {} GT",
+            nef_eval::TOPOLOGY_THRESHOLD,
+            t.curves,
+            t.gt_curves,
+            t.junctions,
+            t.gt_junctions
+        );
+        let _ = writeln!(
+            s,
+            "  curve precision {:.3}  recall {:.3}; junction precision {:.3}  recall {:.3}  error {:.4}",
+            t.curve_precision,
+            t.curve_recall,
+            t.junction_precision,
+            t.junction_recall,
+            t.junction_error
+        );
+    }
     s
 }

@@ -16,7 +16,7 @@ mod reconstruct;
 mod synth;
 mod train;
 
-/// Reconstruct the 3D edges of an object as parametric curves (lines, cubic Beziers) from
+/// Reconstruct the 3D edges of an object as parametric curves (lines, arcs, circles, cubic Beziers) from
 /// calibrated multi-view edge maps, and score them against ground truth.
 #[derive(Debug, Parser)]
 #[command(name = "nef", version, about, long_about = None)]
@@ -37,7 +37,7 @@ enum Command {
     Eval(eval::EvalArgs),
     /// Extract 3D edge points (PLY) from a trained field checkpoint.
     Extract(extract::ExtractArgs),
-    /// Fit parametric curves (lines, cubic Beziers) to 3D edge points (PLY).
+    /// Fit parametric curves (lines, arcs, circles, cubic Beziers) to 3D edge points (PLY).
     FitCurves(fit::FitArgs),
     /// Run the whole pipeline on a scene: train, extract points, fit curves, score, write outputs.
     Reconstruct(reconstruct::ReconstructArgs),

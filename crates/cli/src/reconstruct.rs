@@ -128,9 +128,12 @@ pub fn summary(r: &ReconstructReport) -> String {
     let t = &r.seconds;
     let _ = writeln!(
         s,
-        "{} curves ({} lines, {} cubics, {} polylines, {} junctions) from {} points, {} views ({})",
+        "{} curves ({} lines, {} arcs, {} circles, {} cubics, {} polylines, {} junctions) from {} \
+         points, {} views ({})",
         c.curves,
         c.lines,
+        c.arcs,
+        c.circles,
         c.cubics,
         c.polylines,
         c.junctions,

@@ -1,4 +1,4 @@
-//! Single curves: lines, cubic Beziers and polylines.
+//! Single curves: lines, circular arcs and circles, cubic Beziers and polylines.
 
 use std::borrow::Cow;
 use std::fmt;
@@ -35,12 +35,17 @@ pub fn bernstein_derivative(t: f64) -> [f64; 4] {
     ]
 }
 
-/// The kind of a [`Curve`]; serialised as `"line"`, `"cubic"`, `"polyline"`.
+/// The kind of a [`Curve`]; serialised as `"line"`, `"arc"`, `"circle"`, `"cubic"`,
+/// `"polyline"`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum CurveKind {
     /// A straight segment.
     Line,
+    /// A circular arc.
+    Arc,
+    /// A full circle.
+    Circle,
     /// A cubic Bezier curve.
     Cubic,
     /// A polyline, parametrised by arc length.
@@ -52,6 +57,8 @@ impl CurveKind {
     pub fn name(self) -> &'static str {
         match self {
             CurveKind::Line => "line",
+            CurveKind::Arc => "arc",
+            CurveKind::Circle => "circle",
             CurveKind::Cubic => "cubic",
             CurveKind::Polyline => "polyline",
         }
@@ -67,8 +74,15 @@ impl fmt::Display for CurveKind {
 /// A parametric 3D curve over `t` in `[0, 1]`, in the world frame.
 ///
 /// All methods clamp `t` to `[0, 1]`. A polyline needs at least two points to
-/// be valid (see [`crate::CurveSet::validate`]); methods never panic on an
-/// invalid one: an empty polyline evaluates to NaN, a single point to itself.
+/// be valid, an arc or a circle three points that are not collinear (see
+/// [`crate::CurveSet::validate`]); methods never panic on an invalid one: an
+/// empty polyline evaluates to NaN, a single point to itself, and an arc or a
+/// circle whose points are collinear is traversed as the polyline through them.
+///
+/// Arcs and circles are stored as three points on them, so that a frame
+/// change maps them point by point ([`Curve::map_points`]); that is exact for
+/// similarities (rotation, translation, uniform scale), the frame changes this
+/// workspace makes.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Curve {
     /// The segment from `start` (t = 0) to `end` (t = 1).
@@ -77,6 +91,19 @@ pub enum Curve {
         start: Point3<f64>,
         /// Point at t = 1.
         end: Point3<f64>,
+    },
+    /// The circular arc from `points[0]` (t = 0) through `points[1]` to
+    /// `points[2]` (t = 1), with `t` proportional to the angle.
+    Arc {
+        /// Start, a point on the arc between the ends, end.
+        points: [Point3<f64>; 3],
+    },
+    /// The full circle through three points, starting and ending at
+    /// `points[0]` and passing `points[1]`, then `points[2]`; `t` is
+    /// proportional to the angle.
+    Circle {
+        /// Three distinct points on the circle, in the order of travel.
+        points: [Point3<f64>; 3],
     },
     /// The cubic Bezier curve `B(t) = sum_j bernstein(t)[j] * points[j]`.
     Cubic {
@@ -101,20 +128,56 @@ impl Curve {
         Curve::Cubic { points }
     }
 
+    /// The circular arc from `start` through `through` to `end`.
+    pub fn arc(start: Point3<f64>, through: Point3<f64>, end: Point3<f64>) -> Self {
+        Curve::Arc {
+            points: [start, through, end],
+        }
+    }
+
+    /// The full circle through `a`, `b` and `c`, travelled in that order from `a`.
+    pub fn circle(a: Point3<f64>, b: Point3<f64>, c: Point3<f64>) -> Self {
+        Curve::Circle { points: [a, b, c] }
+    }
+
+    /// The circle of an arc or a circle, `None` for other kinds and for
+    /// collinear points.
+    pub fn circle_frame(&self) -> Option<CircleFrame> {
+        match self {
+            Curve::Arc { points: [a, b, c] } => CircleFrame::through(a, b, c, false),
+            Curve::Circle { points: [a, b, c] } => CircleFrame::through(a, b, c, true),
+            _ => None,
+        }
+    }
+
+    /// The polyline an arc or circle with collinear points is traversed as.
+    fn degenerate_polyline(&self) -> Option<Vec<Point3<f64>>> {
+        match self {
+            Curve::Arc { points } if self.circle_frame().is_none() => Some(points.to_vec()),
+            Curve::Circle { points } if self.circle_frame().is_none() => {
+                Some(vec![points[0], points[1], points[2], points[0]])
+            }
+            _ => None,
+        }
+    }
+
     /// The curve's kind.
     pub fn kind(&self) -> CurveKind {
         match self {
             Curve::Line { .. } => CurveKind::Line,
+            Curve::Arc { .. } => CurveKind::Arc,
+            Curve::Circle { .. } => CurveKind::Circle,
             Curve::Cubic { .. } => CurveKind::Cubic,
             Curve::Polyline { .. } => CurveKind::Polyline,
         }
     }
 
-    /// The control points: 2 for a line, 4 for a cubic, the vertices of a
-    /// polyline.
+    /// The control points: 2 for a line, 3 for an arc or a circle, 4 for a
+    /// cubic, the vertices of a polyline.
     pub fn control_points(&self) -> Cow<'_, [Point3<f64>]> {
         match self {
             Curve::Line { start, end } => Cow::Owned(vec![*start, *end]),
+            Curve::Arc { points } | Curve::Circle { points } => Cow::Borrowed(points),
             Curve::Cubic { points } => Cow::Borrowed(points),
             Curve::Polyline { points } => Cow::Borrowed(points),
         }
@@ -125,6 +188,13 @@ impl Curve {
         let t = t.clamp(0.0, 1.0);
         match self {
             Curve::Line { start, end } => start + (end - start) * t,
+            Curve::Arc { .. } | Curve::Circle { .. } => match self.circle_frame() {
+                Some(f) => f.at(t),
+                None => {
+                    let p = self.degenerate_polyline().unwrap_or_default();
+                    PolylineTable::new(&p).eval(&p, t)
+                }
+            },
             Curve::Cubic { points } => cubic_eval(points, t),
             Curve::Polyline { points } => PolylineTable::new(points).eval(points, t),
         }
@@ -137,12 +207,19 @@ impl Curve {
         let t = t.clamp(0.0, 1.0);
         match self {
             Curve::Line { start, end } => end - start,
+            Curve::Arc { .. } | Curve::Circle { .. } => match self.circle_frame() {
+                Some(f) => f.derivative(t),
+                None => {
+                    let p = self.degenerate_polyline().unwrap_or_default();
+                    PolylineTable::new(&p).derivative(&p, t)
+                }
+            },
             Curve::Cubic { points } => cubic_derivative(points, t),
             Curve::Polyline { points } => PolylineTable::new(points).derivative(points, t),
         }
     }
 
-    /// The arc length: exact for lines and polylines; for a cubic, composite
+    /// The arc length: exact for lines, arcs, circles and polylines; for a cubic, composite
     /// Simpson quadrature of `|B'(t)|` with [`CUBIC_ARC_LENGTH_INTERVALS`]
     /// intervals.
     pub fn arc_length(&self) -> f64 {
@@ -150,15 +227,19 @@ impl Curve {
     }
 
     /// Like [`Curve::arc_length`] with `intervals` Simpson intervals for a
-    /// cubic (rounded up to an even number, at least 2). Lines and polylines
-    /// are exact whatever `intervals` is.
+    /// cubic (rounded up to an even number, at least 2). Lines, arcs, circles
+    /// and polylines are exact whatever `intervals` is.
     pub fn arc_length_simpson(&self, intervals: usize) -> f64 {
         match self {
             Curve::Line { start, end } => (end - start).norm(),
+            Curve::Arc { .. } | Curve::Circle { .. } => match self.circle_frame() {
+                Some(f) => f.length(),
+                None => polyline_length(&self.degenerate_polyline().unwrap_or_default()),
+            },
             Curve::Cubic { points } => {
                 simpson(|t| cubic_derivative(points, t).norm(), 0.0, 1.0, intervals)
             }
-            Curve::Polyline { points } => points.windows(2).map(|w| (w[1] - w[0]).norm()).sum(),
+            Curve::Polyline { points } => polyline_length(points),
         }
     }
 
@@ -166,6 +247,9 @@ impl Curve {
     /// does): `n = 0` gives none, `n = 1` the start point.
     pub fn sample_uniform_t(&self, n: usize) -> Vec<Point3<f64>> {
         let ts = linspace(n);
+        if let Some(f) = self.circle_frame() {
+            return ts.map(|t| f.at(t)).collect();
+        }
         match self {
             Curve::Polyline { points } => {
                 let table = PolylineTable::new(points);
@@ -189,10 +273,14 @@ impl Curve {
         if !(spacing > 0.0 && spacing.is_finite()) {
             return vec![self.start(), self.end()];
         }
+        if let Some(points) = self.degenerate_polyline() {
+            return Curve::Polyline { points }.sample_arc_length(spacing);
+        }
         match self {
-            Curve::Line { .. } => {
+            // Uniform in t is uniform in length for these.
+            Curve::Line { .. } | Curve::Arc { .. } | Curve::Circle { .. } => {
                 let k = pieces(self.arc_length(), spacing);
-                linspace(k + 1).map(|t| self.eval(t)).collect()
+                self.sample_uniform_t(k + 1)
             }
             Curve::Polyline { points } => {
                 let table = PolylineTable::new(points);
@@ -213,6 +301,7 @@ impl Curve {
     pub fn start(&self) -> Point3<f64> {
         match self {
             Curve::Line { start, .. } => *start,
+            Curve::Arc { points } | Curve::Circle { points } => points[0],
             Curve::Cubic { points } => points[0],
             Curve::Polyline { points } => points.first().copied().unwrap_or_else(nan_point),
         }
@@ -222,6 +311,8 @@ impl Curve {
     pub fn end(&self) -> Point3<f64> {
         match self {
             Curve::Line { end, .. } => *end,
+            Curve::Arc { points } => points[2],
+            Curve::Circle { points } => points[0],
             Curve::Cubic { points } => points[3],
             Curve::Polyline { points } => points.last().copied().unwrap_or_else(nan_point),
         }
@@ -233,6 +324,12 @@ impl Curve {
             Curve::Line { start, end } => Curve::Line {
                 start: *end,
                 end: *start,
+            },
+            Curve::Arc { points: [a, b, c] } => Curve::Arc {
+                points: [*c, *b, *a],
+            },
+            Curve::Circle { points: [a, b, c] } => Curve::Circle {
+                points: [*a, *c, *b],
             },
             Curve::Cubic { points } => {
                 let [a, b, c, d] = *points;
@@ -254,8 +351,8 @@ impl Curve {
     }
 
     /// A line as the equivalent cubic (inner control points at 1/3 and 2/3,
-    /// so the parametrisation is unchanged); cubics and polylines are
-    /// returned as they are. This is how stage 2 of the fitter starts.
+    /// so the parametrisation is unchanged); other kinds are returned as
+    /// they are. This is how stage 2 of the fitter starts.
     pub fn line_to_cubic(&self) -> Curve {
         match self {
             Curve::Line { start, end } => {
@@ -275,12 +372,68 @@ impl Curve {
                 start: f(start),
                 end: f(end),
             },
+            Curve::Arc { points } => Curve::Arc {
+                points: points.map(|p| f(&p)),
+            },
+            Curve::Circle { points } => Curve::Circle {
+                points: points.map(|p| f(&p)),
+            },
             Curve::Cubic { points } => Curve::Cubic {
                 points: points.map(|p| f(&p)),
             },
             Curve::Polyline { points } => Curve::Polyline {
                 points: points.iter().map(f).collect(),
             },
+        }
+    }
+
+    /// The curve as lines and cubic Beziers only, for tools that know no
+    /// other kinds (the NEF record, NEF's and EMAP's evaluators): an arc or a
+    /// circle becomes one cubic per [`BEZIER_ARC_PIECE`] radians or less of
+    /// its sweep (radial error below 5e-6 of the radius), the pieces in the
+    /// order of travel; other kinds come back as they are.
+    pub fn to_beziers(&self) -> Vec<Curve> {
+        let Some(f) = self.circle_frame() else {
+            return match self.degenerate_polyline() {
+                Some(p) => p.windows(2).map(|w| Curve::line(w[0], w[1])).collect(),
+                None => vec![self.clone()],
+            };
+        };
+        let n = (f.sweep / BEZIER_ARC_PIECE * (1.0 - 1e-12)).ceil().max(1.0) as usize;
+        let phi = f.sweep / n as f64;
+        // The classic tangent length: exact at the ends and the middle.
+        let h = 4.0 / 3.0 * (phi / 4.0).tan() * f.radius;
+        (0..n)
+            .map(|i| {
+                let (t0, t1) = (i as f64 / n as f64, (i + 1) as f64 / n as f64);
+                let (p0, p3) = (f.at(t0), f.at(t1));
+                let d0 = f.derivative(t0).normalize();
+                let d1 = f.derivative(t1).normalize();
+                Curve::cubic([p0, p0 + d0 * h, p3 - d1 * h, p3])
+            })
+            .collect()
+    }
+
+    /// The distance from `p` to the curve: exact for lines, arcs and
+    /// circles; for cubics and polylines the distance to
+    /// [`Curve::sample_arc_length`] points `spacing` apart.
+    pub fn distance_to(&self, p: &Point3<f64>, spacing: f64) -> f64 {
+        match self {
+            Curve::Line { start, end } => segment_distance(p, start, end),
+            Curve::Arc { .. } | Curve::Circle { .. } if self.circle_frame().is_some() => {
+                self.circle_frame().map_or(f64::NAN, |f| f.distance(p))
+            }
+            _ => {
+                let s = self.sample_arc_length(spacing);
+                let mut best = f64::INFINITY;
+                for w in s.windows(2) {
+                    best = best.min(segment_distance(p, &w[0], &w[1]));
+                }
+                if s.len() == 1 {
+                    best = (p - s[0]).norm();
+                }
+                best
+            }
         }
     }
 
@@ -294,8 +447,142 @@ impl Curve {
                 points.len()
             ));
         }
-        (!self.is_finite()).then(|| "a control point is NaN or infinite".to_owned())
+        if !self.is_finite() {
+            return Some("a control point is NaN or infinite".to_owned());
+        }
+        (self.degenerate_polyline().is_some()).then(|| {
+            format!(
+                "the three points of a {} are collinear or coincide",
+                self.kind()
+            )
+        })
     }
+}
+
+/// The largest sweep (radians) of one cubic in [`Curve::to_beziers`]: 45 degrees.
+pub const BEZIER_ARC_PIECE: f64 = std::f64::consts::FRAC_PI_4;
+
+/// The circle of an arc or a full circle, with the parametrisation of
+/// [`Curve::Arc`] and [`Curve::Circle`]:
+/// `at(t) = center + radius (cos(t sweep) e1 + sin(t sweep) e2)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CircleFrame {
+    /// The centre.
+    pub center: Point3<f64>,
+    /// The radius.
+    pub radius: f64,
+    /// Unit normal of the circle's plane; travel is counter-clockwise about it.
+    pub normal: Vector3<f64>,
+    /// Unit vector from the centre to the start.
+    pub e1: Vector3<f64>,
+    /// `normal x e1`, the direction of travel at the start.
+    pub e2: Vector3<f64>,
+    /// The angle travelled from t = 0 to t = 1, in (0, 2 pi].
+    pub sweep: f64,
+}
+
+impl CircleFrame {
+    /// The circle through `a`, `b`, `c` travelled from `a` past `b` to `c`
+    /// (`full`: on, back to `a`); `None` when the points are collinear or two
+    /// coincide (sine of the angle at `a` below 1e-9).
+    pub fn through(
+        a: &Point3<f64>,
+        b: &Point3<f64>,
+        c: &Point3<f64>,
+        full: bool,
+    ) -> Option<CircleFrame> {
+        let u = b - a;
+        let v = c - a;
+        let w = u.cross(&v);
+        let (nu, nv, nw) = (u.norm(), v.norm(), w.norm());
+        if !(nw > 1e-9 * nu * nv && nu > 0.0 && nv > 0.0 && (c - b).norm() > 0.0) {
+            return None;
+        }
+        let center =
+            a + (v.cross(&w) * u.norm_squared() + w.cross(&u) * v.norm_squared()) / (2.0 * nw * nw);
+        let e1v = a - center;
+        let radius = e1v.norm();
+        if !(radius > 0.0 && radius.is_finite()) {
+            return None;
+        }
+        let normal = w / nw;
+        let e1 = e1v / radius;
+        let e2 = normal.cross(&e1);
+        let mut frame = CircleFrame {
+            center,
+            radius,
+            normal,
+            e1,
+            e2,
+            sweep: std::f64::consts::TAU,
+        };
+        if !full {
+            // a -> b -> c is counter-clockwise about `normal`, so c's angle is the sweep.
+            let s = frame.angle_of(c);
+            frame.sweep = if s > 0.0 { s } else { std::f64::consts::TAU };
+        }
+        Some(frame)
+    }
+
+    /// The angle of `p`'s projection about the centre, in [0, 2 pi).
+    pub fn angle_of(&self, p: &Point3<f64>) -> f64 {
+        let d = p - self.center;
+        let a = d.dot(&self.e2).atan2(d.dot(&self.e1));
+        if a < 0.0 {
+            a + std::f64::consts::TAU
+        } else {
+            a
+        }
+    }
+
+    /// The point at `t` (clamped to [0, 1]).
+    pub fn at(&self, t: f64) -> Point3<f64> {
+        let a = t.clamp(0.0, 1.0) * self.sweep;
+        self.center + (self.e1 * a.cos() + self.e2 * a.sin()) * self.radius
+    }
+
+    /// `d at / dt` at `t` (clamped to [0, 1]).
+    pub fn derivative(&self, t: f64) -> Vector3<f64> {
+        let a = t.clamp(0.0, 1.0) * self.sweep;
+        (self.e2 * a.cos() - self.e1 * a.sin()) * (self.radius * self.sweep)
+    }
+
+    /// The length travelled, `radius * sweep`.
+    pub fn length(&self) -> f64 {
+        self.radius * self.sweep
+    }
+
+    /// The distance from `p` to the arc (the nearest point of the circle if
+    /// its angle lies within the sweep, else the nearer end).
+    pub fn distance(&self, p: &Point3<f64>) -> f64 {
+        let d = p - self.center;
+        let h = d.dot(&self.normal);
+        let inplane = d - self.normal * h;
+        let rho = inplane.norm();
+        let a = self.angle_of(p);
+        if rho > 0.0 && a <= self.sweep {
+            return ((rho - self.radius).powi(2) + h * h).sqrt();
+        }
+        if rho == 0.0 {
+            return (self.radius * self.radius + h * h).sqrt();
+        }
+        (p - self.at(0.0)).norm().min((p - self.at(1.0)).norm())
+    }
+}
+
+fn polyline_length(points: &[Point3<f64>]) -> f64 {
+    points.windows(2).map(|w| (w[1] - w[0]).norm()).sum()
+}
+
+fn segment_distance(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>) -> f64 {
+    let d = b - a;
+    let l2 = d.norm_squared();
+    let t = if l2 > 0.0 {
+        ((p - a).dot(&d) / l2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (p - (a + d * t)).norm()
 }
 
 /// True for zero, negative and NaN: the cases where dividing by `v` is unsafe.
@@ -754,5 +1041,129 @@ mod tests {
         assert!(!Curve::line(p(f64::NAN, 0.0, 0.0), p(0.0, 0.0, 0.0)).is_finite());
         assert_eq!(line.control_points().len(), 2);
         assert_eq!(zigzag().control_points().len(), 5);
+    }
+
+    /// A tilted circle of radius 2 about (1, -1, 0.5) and the point at angle `a`.
+    fn tilted() -> (Point3<f64>, Vector3<f64>, Vector3<f64>) {
+        let e1 = Vector3::new(1.0, 1.0, 0.0).normalize();
+        let e2 = Vector3::new(-1.0, 1.0, 2.0).normalize();
+        (p(1.0, -1.0, 0.5), e1, e2)
+    }
+
+    fn on_tilted(a: f64) -> Point3<f64> {
+        let (c, e1, e2) = tilted();
+        c + (e1 * a.cos() + e2 * a.sin()) * 2.0
+    }
+
+    #[test]
+    fn arcs_and_circles_have_their_geometry() {
+        let sweep = 250f64.to_radians();
+        let arc = Curve::arc(on_tilted(0.0), on_tilted(1.0), on_tilted(sweep));
+        let f = arc.circle_frame().unwrap();
+        assert!((f.center - tilted().0).norm() < 1e-12, "{f:?}");
+        assert!((f.radius - 2.0).abs() < 1e-12 && (f.sweep - sweep).abs() < 1e-12);
+        assert_eq!(arc.kind(), CurveKind::Arc);
+        assert!((arc.start() - on_tilted(0.0)).norm() < 1e-12);
+        assert!((arc.end() - on_tilted(sweep)).norm() < 1e-12);
+        for t in [0.0, 0.3, 0.77, 1.0] {
+            assert!((arc.eval(t) - on_tilted(t * sweep)).norm() < 1e-12);
+        }
+        assert!((arc.arc_length() - 2.0 * sweep).abs() < 1e-12);
+        // The length against a fine polyline.
+        let poly = Curve::Polyline {
+            points: arc.sample_uniform_t(20001),
+        };
+        assert!((poly.arc_length() - arc.arc_length()).abs() < 1e-6);
+        // Derivative by central differences.
+        for t in [0.1, 0.5, 0.9] {
+            let h = 1e-6;
+            let fd = (arc.eval(t + h) - arc.eval(t - h)) / (2.0 * h);
+            assert!((fd - arc.derivative(t)).norm() < 1e-6 * fd.norm());
+        }
+        // Reversed, evenly spaced samples, a similarity.
+        let rev = arc.reversed();
+        for t in [0.0, 0.4, 1.0] {
+            assert!((rev.eval(t) - arc.eval(1.0 - t)).norm() < 1e-12);
+        }
+        let s = arc.sample_arc_length(0.1);
+        let steps: Vec<f64> = s.windows(2).map(|w| (w[1] - w[0]).norm()).collect();
+        let (lo, hi) = steps
+            .iter()
+            .fold((f64::MAX, 0.0f64), |(l, h), &d| (l.min(d), h.max(d)));
+        assert!(hi <= 0.1 && hi - lo < 1e-12, "{lo} {hi}");
+        let moved = arc.map_points(|q| p(-q.y, q.x, q.z) * 3.0 + Vector3::new(1.0, 2.0, 3.0));
+        let g = moved.circle_frame().unwrap();
+        assert!((g.radius - 6.0).abs() < 1e-12 && (g.sweep - sweep).abs() < 1e-12);
+
+        // A circle: closed, one full turn, reversed goes the other way.
+        let circle = Curve::circle(on_tilted(0.5), on_tilted(2.0), on_tilted(4.0));
+        assert_eq!(circle.start(), circle.end());
+        assert!((circle.arc_length() - 4.0 * std::f64::consts::PI).abs() < 1e-12);
+        assert!((circle.eval(0.5) - on_tilted(0.5 + std::f64::consts::PI)).norm() < 1e-12);
+        let back = circle.reversed();
+        assert!((back.eval(0.25) - circle.eval(0.75)).norm() < 1e-12);
+        assert_eq!(circle.sample_uniform_t(5).len(), 5);
+    }
+
+    #[test]
+    fn arc_distances_and_bezier_pieces() {
+        let sweep = 200f64.to_radians();
+        let arc = Curve::arc(on_tilted(0.0), on_tilted(0.7), on_tilted(sweep));
+        let dense = arc.sample_uniform_t(200_001);
+        let brute = |q: &Point3<f64>| {
+            dense
+                .iter()
+                .map(|d| (d - q).norm())
+                .fold(f64::MAX, f64::min)
+        };
+        // Points around, beyond the ends, on the axis.
+        let (c, e1, e2) = tilted();
+        let n = e1.cross(&e2);
+        for q in [
+            c + e1 * 3.0 + n * 0.5,
+            c + e2 * 0.2,
+            c - e2 * 1.5 + n,
+            c + n * 2.0,
+            on_tilted(4.0) * 1.1,
+        ] {
+            let d = arc.distance_to(&q, 0.01);
+            assert!((d - brute(&q)).abs() < 1e-6, "{q:?}: {d} vs {}", brute(&q));
+        }
+        // Beziers: 5 pieces of 40 degrees, within 5e-6 of the radius.
+        let pieces = arc.to_beziers();
+        assert_eq!(pieces.len(), 5);
+        assert!((pieces[0].start() - arc.start()).norm() < 1e-12);
+        assert!((pieces[4].end() - arc.end()).norm() < 1e-12);
+        for w in pieces.windows(2) {
+            assert!((w[0].end() - w[1].start()).norm() < 1e-12);
+        }
+        let f = arc.circle_frame().unwrap();
+        let worst = pieces
+            .iter()
+            .flat_map(|b| b.sample_uniform_t(101))
+            .map(|q| f.distance(&q))
+            .fold(0.0f64, f64::max);
+        assert!(worst < 5e-6 * 2.0 && worst > 0.0, "{worst}");
+        let circle = Curve::circle(on_tilted(0.0), on_tilted(1.0), on_tilted(2.0));
+        assert_eq!(circle.to_beziers().len(), 8);
+        assert_eq!(quarter_circle().to_beziers(), vec![quarter_circle()]);
+    }
+
+    #[test]
+    fn collinear_arcs_are_invalid_but_never_panic() {
+        let bad = Curve::arc(p(0.0, 0.0, 0.0), p(1.0, 0.0, 0.0), p(2.0, 0.0, 0.0));
+        assert!(bad.circle_frame().is_none());
+        assert!(bad.problem().unwrap().contains("collinear"));
+        assert!((bad.eval(0.5) - p(1.0, 0.0, 0.0)).norm() < 1e-12);
+        assert!((bad.arc_length() - 2.0).abs() < 1e-12);
+        assert_eq!(bad.to_beziers().len(), 2);
+        let same = Curve::circle(p(1.0, 1.0, 1.0), p(1.0, 1.0, 1.0), p(2.0, 0.0, 0.0));
+        assert!(same.problem().is_some());
+        assert!(same.sample_arc_length(0.1).len() >= 2);
+        assert!(
+            Curve::arc(on_tilted(0.0), on_tilted(1.0), on_tilted(2.0))
+                .problem()
+                .is_none()
+        );
     }
 }

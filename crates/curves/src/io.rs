@@ -152,6 +152,16 @@ impl CurveSet {
                     }
                 }
                 (CurveKind::Cubic, _) => return Err(count_err("exactly 4")),
+                (CurveKind::Arc | CurveKind::Circle, 3) => {
+                    let v: Vec<_> = pts.collect();
+                    let points = [v[0], v[1], v[2]];
+                    if c.kind == CurveKind::Arc {
+                        Curve::Arc { points }
+                    } else {
+                        Curve::Circle { points }
+                    }
+                }
+                (CurveKind::Arc | CurveKind::Circle, _) => return Err(count_err("exactly 3")),
                 (CurveKind::Polyline, n) if n >= 2 => {
                     let mut points: Vec<_> = pts.collect();
                     if c.closed && points.first() != points.last() {
@@ -342,6 +352,18 @@ impl CurveSet {
                 "an NEF record holds only lines and cubics, not polylines",
             ));
         }
+        // Arcs and circles go as their cubic pieces.
+        let beziers;
+        let curves = if self
+            .curves
+            .iter()
+            .any(|c| matches!(c, Curve::Arc { .. } | Curve::Circle { .. }))
+        {
+            beziers = self.to_beziers().curves;
+            &beziers
+        } else {
+            &self.curves
+        };
         let scene = path
             .file_stem()
             .map(|s| s.to_string_lossy().into_owned())
@@ -352,7 +374,7 @@ impl CurveSet {
             "{{\"scene_name\": {}, \"curves_ctl_pts\": [",
             serde_json::Value::String(scene)
         );
-        for (i, c) in self.curves.iter().enumerate() {
+        for (i, c) in curves.iter().enumerate() {
             s.push_str(if i == 0 { "\n  " } else { ",\n  " });
             let pts: Vec<_> = c
                 .control_points()

@@ -12,8 +12,8 @@ mod obj;
 mod set;
 
 pub use curve::{
-    CUBIC_ARC_LENGTH_INTERVALS, Curve, CurveKind, MAX_ARC_LENGTH_SAMPLES, bernstein,
-    bernstein_derivative,
+    BEZIER_ARC_PIECE, CUBIC_ARC_LENGTH_INTERVALS, CircleFrame, Curve, CurveKind,
+    MAX_ARC_LENGTH_SAMPLES, bernstein, bernstein_derivative,
 };
 pub use error::CurveError;
 pub use fitter::{

@@ -8,8 +8,9 @@ use crate::{Curve, CurveError, CurveSet};
 
 impl CurveSet {
     /// Writes the curves as OBJ polylines (`v x y z` vertices, one
-    /// `l i j k ...` element per curve, 1-based), atomically. Cubics get
-    /// `samples_per_curve` uniform-t points, lines their two ends and
+    /// `l i j k ...` element per curve, 1-based), atomically. Cubics, arcs
+    /// and circles get `samples_per_curve` uniform-t points (a circle's
+    /// last one is its first), lines their two ends and
     /// polylines their vertices. Junctions are not written.
     ///
     /// # Errors
@@ -41,7 +42,9 @@ impl CurveSet {
         for c in &self.curves {
             let pts = match c {
                 Curve::Line { start, end } => vec![*start, *end],
-                Curve::Cubic { .. } => c.sample_uniform_t(samples_per_curve),
+                Curve::Cubic { .. } | Curve::Arc { .. } | Curve::Circle { .. } => {
+                    c.sample_uniform_t(samples_per_curve)
+                }
                 Curve::Polyline { points } => points.clone(),
             };
             for p in &pts {

@@ -50,6 +50,10 @@ pub struct Junction {
 pub struct KindCounts {
     /// Number of lines.
     pub lines: usize,
+    /// Number of circular arcs.
+    pub arcs: usize,
+    /// Number of full circles.
+    pub circles: usize,
     /// Number of cubic Beziers.
     pub cubics: usize,
     /// Number of polylines.
@@ -60,8 +64,8 @@ impl fmt::Display for KindCounts {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(
             f,
-            "{} lines, {} cubics, {} polylines",
-            self.lines, self.cubics, self.polylines
+            "{} lines, {} arcs, {} circles, {} cubics, {} polylines",
+            self.lines, self.arcs, self.circles, self.cubics, self.polylines
         )
     }
 }
@@ -123,11 +127,46 @@ impl CurveSet {
         for c in &self.curves {
             match c.kind() {
                 CurveKind::Line => k.lines += 1,
+                CurveKind::Arc => k.arcs += 1,
+                CurveKind::Circle => k.circles += 1,
                 CurveKind::Cubic => k.cubics += 1,
                 CurveKind::Polyline => k.polylines += 1,
             }
         }
         k
+    }
+
+    /// The set with every arc and circle replaced by its cubic pieces
+    /// ([`Curve::to_beziers`]), junctions kept on the pieces at the old ends:
+    /// for tools that know only lines and cubics.
+    pub fn to_beziers(&self) -> CurveSet {
+        let mut curves = Vec::with_capacity(self.curves.len());
+        let mut range = Vec::with_capacity(self.curves.len());
+        for c in &self.curves {
+            let first = curves.len();
+            curves.extend(c.to_beziers());
+            range.push((first, curves.len().saturating_sub(1).max(first)));
+        }
+        let junctions = self
+            .junctions
+            .iter()
+            .map(|j| Junction {
+                position: j.position,
+                ends: j
+                    .ends
+                    .iter()
+                    .map(|e| {
+                        let (first, last) =
+                            range.get(e.curve).copied().unwrap_or((e.curve, e.curve));
+                        CurveEnd {
+                            curve: if e.end == End::Start { first } else { last },
+                            end: e.end,
+                        }
+                    })
+                    .collect(),
+            })
+            .collect();
+        CurveSet { curves, junctions }
     }
 
     /// Sum of the curves' arc lengths.
@@ -219,11 +258,16 @@ mod tests {
             k,
             KindCounts {
                 lines: 1,
+                arcs: 0,
+                circles: 0,
                 cubics: 1,
                 polylines: 1
             }
         );
-        assert_eq!(k.to_string(), "1 lines, 1 cubics, 1 polylines");
+        assert_eq!(
+            k.to_string(),
+            "1 lines, 0 arcs, 0 circles, 1 cubics, 1 polylines"
+        );
         assert!((s.total_length() - 10.0).abs() < 1e-12);
         let pts = s.sample_uniform_t(5);
         assert_eq!(pts.len(), 15);

@@ -310,3 +310,84 @@ fn nef_record_round_trip_and_entry_errors() {
     assert!(e.to_string().contains("nef-curves JSON"), "{e}");
     err_naming(CurveSet::from_nef_record_str("{", Frame::World, name), name);
 }
+
+fn arcs_set() -> CurveSet {
+    let mut set = CurveSet::new(vec![
+        Curve::line(p(1.0, 0.0, 0.0), p(2.0, 0.0, 0.0)),
+        Curve::arc(p(1.0, 0.0, 0.0), p(0.0, 1.0, 0.0), p(-1.0, 0.0, 0.0)),
+        Curve::circle(p(0.0, 0.0, 2.0), p(0.5, 0.5, 2.0), p(1.0, 0.0, 2.0)),
+    ]);
+    set.junctions.push(Junction {
+        position: p(1.0, 0.0, 0.0),
+        ends: vec![
+            CurveEnd {
+                curve: 0,
+                end: End::Start,
+            },
+            CurveEnd {
+                curve: 1,
+                end: End::Start,
+            },
+        ],
+    });
+    set
+}
+
+#[test]
+fn arcs_and_circles_in_every_format() {
+    let dir = tempfile::tempdir().unwrap();
+    let set = arcs_set();
+    // Our JSON keeps them exactly.
+    let path = dir.path().join("arcs.json");
+    set.write_json(&path).unwrap();
+    let text = std::fs::read_to_string(&path).unwrap();
+    assert!(text.contains("\"kind\": \"arc\"") && text.contains("\"kind\": \"circle\""));
+    let back = CurveSet::read_json(&path).unwrap();
+    assert_bits_equal(&set, &back);
+    let k = back.count_by_kind();
+    assert_eq!((k.lines, k.arcs, k.circles), (1, 1, 1));
+
+    // As Beziers: 4 pieces for the half circle, 8 for the circle; the
+    // junction stays on the first piece of the arc.
+    let bez = set.to_beziers();
+    assert_eq!(bez.len(), 1 + 4 + 8);
+    assert!(
+        bez.curves
+            .iter()
+            .all(|c| matches!(c.kind(), CurveKind::Line | CurveKind::Cubic))
+    );
+    assert_eq!(bez.junctions[0].ends[1].curve, 1);
+    bez.validate().unwrap();
+    assert!((bez.total_length() - set.total_length()).abs() < 1e-4);
+
+    // The NEF record gets the same pieces.
+    let rec = dir.path().join("arcs_record.json");
+    set.write_nef_record(&rec, Frame::World).unwrap();
+    let read = CurveSet::read_nef_record(&rec, Frame::World).unwrap();
+    assert_eq!(read.len(), 13);
+
+    // OBJ: arcs and circles sampled like cubics.
+    let obj = dir.path().join("arcs.obj");
+    set.write_obj(&obj, 9).unwrap();
+    let text = std::fs::read_to_string(&obj).unwrap();
+    assert_eq!(
+        text.lines().filter(|l| l.starts_with("v ")).count(),
+        2 + 9 + 9
+    );
+}
+
+#[test]
+fn bad_arcs_are_refused_naming_the_curve() {
+    let two = r#"{"curves": [{"kind": "arc", "control_points": [[0,0,0],[1,0,0]]}]}"#;
+    let e = CurveSet::from_json_str(two, "two.json")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("two.json") && e.contains("exactly 3"), "{e}");
+    let flat = r#"{"curves": [{"kind": "circle", "control_points": [[0,0,0],[1,0,0],[2,0,0]]}]}"#;
+    let e = CurveSet::from_json_str(flat, "flat.json")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("flat.json") && e.contains("collinear"), "{e}");
+    let closed = r#"{"curves": [{"kind": "arc", "closed": true, "control_points": [[0,0,0],[1,1,0],[2,0,0]]}]}"#;
+    assert!(CurveSet::from_json_str(closed, "closed.json").is_err());
+}

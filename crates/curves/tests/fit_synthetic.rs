@@ -284,19 +284,26 @@ fn cube_gives_twelve_edges_and_eight_three_way_corners() {
 }
 
 #[test]
-fn circle_gives_a_closed_chain_of_cubics() {
+fn circle_gives_one_circle() {
     for outliers in [0.0, 0.1] {
         let out = run(&circle(), outliers, 3);
         let what = format!("circle, outliers {outliers}");
         let set = &out.curves;
-        assert!((2..=8).contains(&set.len()), "{what}: {} curves", set.len());
+        assert_eq!(set.len(), 1, "{what}: {}", set.count_by_kind());
+        assert_eq!(set.curves[0].kind(), CurveKind::Circle, "{what}");
+        assert!(set.junctions.is_empty(), "{what}: {:?}", set.junctions);
         assert_eq!(out.stats.closed_chains, 1, "{what}");
-        check_junctions(set, 2);
+        assert_eq!((out.stats.circles, out.stats.cubics), (1, 0), "{what}");
+        let f = set.curves[0].circle_frame().unwrap();
+        assert!(
+            (f.center - p(0.5, 0.5, 0.5)).norm() < SIGMA,
+            "{what}: {f:?}"
+        );
+        assert!((f.radius - 0.3).abs() < SIGMA, "{what}: {f:?}");
         for q in dense(&set.curves) {
             let d = circle_distance(&q);
             assert!(d < TOL, "{what}: a sample is {d} off the circle");
         }
-        // And the chain goes all the way round.
         let (_, to_fit) = deviations(set, &circle());
         assert!(to_fit < TOL, "{what}: {to_fit}");
     }
@@ -304,20 +311,76 @@ fn circle_gives_a_closed_chain_of_cubics() {
 
 #[test]
 fn u_shape_gives_two_legs_and_the_arc() {
-    // Two legs joined to the half circle (tangentially, so where a leg
-    // ends and the arc begins is only known to within a few spacings: the
-    // legs may come out as nearly straight cubics).
+    // Two legs joined to the half circle tangentially, so where a leg ends
+    // and the arc begins is not sharp: a leg may come out as a cubic that
+    // takes up to 30 degrees of the arc, which biases the arc's radius, and
+    // with outliers a leg may be a nearly straight cubic or arc.
     for outliers in [0.0, 0.1] {
         let out = run(&u_shape(), outliers, 4);
         let what = format!("U, outliers {outliers}");
-        assert_eq!(
-            out.curves.len(),
-            3,
-            "{what}: {}",
-            out.curves.count_by_kind()
-        );
+        let k = out.curves.count_by_kind();
+        assert_eq!((out.curves.len(), k.circles), (3, 0), "{what}: {k}");
         check_close(&out, &u_shape(), &what);
         check_junctions_open_chain(&out.curves);
+        let bent: Vec<_> = out
+            .curves
+            .curves
+            .iter()
+            .filter_map(Curve::circle_frame)
+            .filter(|f| f.sweep > 0.5)
+            .collect();
+        assert_eq!(bent.len(), 1, "{what}: {k}");
+        let f = bent[0];
+        assert!(
+            (f.center - p(0.5, 0.35, 0.5)).norm() < 0.01,
+            "{what}: {f:?}"
+        );
+        assert!((f.radius - 0.15).abs() < 0.01, "{what}: {f:?}");
+        assert!(
+            f.sweep > 120f64.to_radians() && f.sweep < 185f64.to_radians(),
+            "{what}: {f:?}"
+        );
+    }
+}
+
+/// Model selection on noisy chains, over seeds: an arc of any sweep from 60
+/// to 300 degrees is one arc of the right circle, a line only lines, and a
+/// planar S-wave only cubics (the fitter may split it).
+#[test]
+fn each_chain_gets_its_primitive_for_every_seed() {
+    let c = p(0.5, 0.5, 0.5);
+    // A tilted plane, so that no axis is special.
+    let e1 = Vector3::new(1.0, 0.2, -0.3).normalize();
+    let e2 = e1.cross(&Vector3::new(0.1, 0.3, 1.0)).normalize();
+    let r = 0.2;
+    for seed in 0..4u64 {
+        for deg in [60.0f64, 120.0, 200.0, 300.0] {
+            let sweep = deg.to_radians();
+            let at = |a: f64| c + (e1 * a.cos() + e2 * a.sin()) * r;
+            let truth = vec![Curve::arc(at(0.0), at(0.5 * sweep), at(sweep))];
+            let out = run(&truth, 0.0, 10 + seed);
+            let what = format!("arc of {deg} degrees, seed {seed}");
+            let k = out.curves.count_by_kind();
+            assert_eq!((out.curves.len(), k.arcs), (1, 1), "{what}: {k}");
+            check_close(&out, &truth, &what);
+            let f = out.curves.curves[0].circle_frame().unwrap();
+            // A short arc fixes its radius less well (sagitta 0.027 at 60 degrees).
+            let r_tol = if deg < 100.0 { 0.1 } else { 0.03 };
+            assert!((f.radius - r).abs() < r_tol * r, "{what}: {f:?}");
+            assert!((f.sweep - sweep).abs() < 8f64.to_radians(), "{what}: {f:?}");
+            let n_tol = if deg < 100.0 { 0.1 } else { 0.05 };
+            assert!(
+                f.normal.cross(&e1.cross(&e2)).norm() < n_tol,
+                "{what}: {f:?}"
+            );
+        }
+        let line = vec![Curve::line(p(0.1, 0.2, 0.3), p(0.8, 0.6, 0.4))];
+        let out = run(&line, 0.0, 20 + seed);
+        let k = out.curves.count_by_kind();
+        assert_eq!(k.lines, out.curves.len(), "line, seed {seed}: {k}");
+        let out = run(&s_curve(), 0.0, 30 + seed);
+        let k = out.curves.count_by_kind();
+        assert_eq!(k.cubics, out.curves.len(), "S, seed {seed}: {k}");
     }
 }
 

@@ -2,6 +2,7 @@
 #![warn(missing_docs)]
 
 pub mod nvs;
+mod topology;
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -10,12 +11,13 @@ use kiddo::SquaredEuclidean;
 use kiddo::immutable::float::kdtree::ImmutableKdTree;
 use nalgebra::Point3;
 use nef_cloud::Frame;
-use nef_curves::CurveSet;
+use nef_curves::{Curve, CurveSet};
 pub use nef_data::gt::GtSource;
 use nef_data::gt::{AbcGroundTruth, GroundTruthSource};
 use rayon::prelude::*;
 use serde::ser::SerializeMap;
 use serde::{Deserialize, Serialize};
+pub use topology::{GtGraph, TOPOLOGY_THRESHOLD, TopologyMetrics, topology_metrics};
 
 /// Errors of the evaluation crate.
 #[derive(Debug, thiserror::Error)]
@@ -139,6 +141,8 @@ pub struct GroundTruth {
     pub nef: Vec<Point3<f64>>,
     /// Strict protocol GT: the densely resampled curves.
     pub strict: Vec<Point3<f64>>,
+    /// The wireframe graph, when the GT has curves (not for point GT).
+    pub graph: Option<GtGraph>,
     /// Where it came from.
     pub source: GtSource,
 }
@@ -162,6 +166,7 @@ impl GroundTruth {
         Self {
             nef,
             strict,
+            graph: Some(GtGraph::from_polylines(&gt.polylines_world())),
             source: gt.source,
         }
     }
@@ -174,9 +179,19 @@ impl GroundTruth {
             .iter()
             .flat_map(|c| c.sample_arc_length(STRICT_SPACING))
             .collect();
+        let polylines: Vec<Vec<Point3<f64>>> = set
+            .curves
+            .iter()
+            .map(|c| match c {
+                Curve::Line { start, end } => vec![*start, *end],
+                Curve::Polyline { points } => points.clone(),
+                other => other.sample_arc_length(STRICT_SPACING / 5.0),
+            })
+            .collect();
         Self {
             nef: pts.clone(),
             strict: pts,
+            graph: Some(GtGraph::from_polylines(&polylines)),
             source: GtSource::Curves,
         }
     }
@@ -186,6 +201,7 @@ impl GroundTruth {
         Self {
             nef: points.clone(),
             strict: points,
+            graph: None,
             source: GtSource::SampledPoints,
         }
     }
@@ -484,6 +500,9 @@ pub struct Evaluation {
     /// Strict protocol scores, when run.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub strict: Option<StrictMetrics>,
+    /// The wireframe graph's scores, for curves against GT that has curves.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub topology: Option<TopologyMetrics>,
 }
 
 /// Counts within a threshold, both directions, from precomputed nearest distances.
@@ -583,22 +602,28 @@ fn ratio(a: usize, b: usize) -> f64 {
 
 /// Evaluates a curve set with the chosen protocols.
 pub fn evaluate_curves(set: &CurveSet, gt: &GroundTruth, protocols: Protocols) -> Evaluation {
-    let (nef, strict) = rayon::join(
+    let ((nef, strict), topology) = rayon::join(
         || {
-            protocols
-                .nef()
-                .then(|| nef_metrics(&nef_downsample(&sample_curves_nef(set)), &gt.nef))
+            rayon::join(
+                || {
+                    protocols
+                        .nef()
+                        .then(|| nef_metrics(&nef_downsample(&sample_curves_nef(set)), &gt.nef))
+                },
+                || {
+                    protocols.strict().then(|| {
+                        strict_metrics(&strict_downsample(&sample_curves_strict(set)), &gt.strict)
+                    })
+                },
+            )
         },
-        || {
-            protocols
-                .strict()
-                .then(|| strict_metrics(&strict_downsample(&sample_curves_strict(set)), &gt.strict))
-        },
+        || gt.graph.as_ref().map(|g| topology_metrics(set, g)),
     );
     Evaluation {
         nef,
         gt_source: Some(gt.source),
         strict,
+        topology,
     }
 }
 
@@ -625,6 +650,7 @@ pub fn evaluate_points(
         nef,
         gt_source: Some(gt.source),
         strict,
+        topology: None,
     }
 }
 
@@ -819,6 +845,7 @@ mod tests {
             nef: Some(nef_metrics(&[p(0.0, 0.0, 0.0)], &[p(0.1, 0.0, 0.0)])),
             gt_source: Some(GtSource::YmlParametric),
             strict: Some(m),
+            topology: None,
         };
         assert!(
             serde_json::to_string(&e)

@@ -88,7 +88,13 @@ const STATE_FILE: &str = ".train-state";
 fn is_output_name(name: &str) -> bool {
     matches!(
         name,
-        "curves.json" | "curves.obj" | "points.ply" | "field.nef" | "train.json" | "report.json"
+        "curves.json"
+            | "curves.bezier.json"
+            | "curves.obj"
+            | "points.ply"
+            | "field.nef"
+            | "train.json"
+            | "report.json"
     ) || (name.starts_with("preview_") && name.ends_with(".png"))
 }
 
@@ -231,6 +237,12 @@ pub struct Counts {
     pub curves: usize,
     /// Lines.
     pub lines: usize,
+    /// Circular arcs.
+    #[serde(default)]
+    pub arcs: usize,
+    /// Full circles.
+    #[serde(default)]
+    pub circles: usize,
     /// Cubic Beziers.
     pub cubics: usize,
     /// Polylines.
@@ -368,6 +380,8 @@ pub fn reconstruct_with(
             silhouette_dropped,
             curves: curves.len(),
             lines: kinds.lines,
+            arcs: kinds.arcs,
+            circles: kinds.circles,
             cubics: kinds.cubics,
             polylines: kinds.polylines,
             junctions: curves.junctions.len(),
@@ -615,6 +629,10 @@ fn write_outputs(
     staging: &StagedDir,
 ) -> Result<(), PipelineError> {
     out_curves.write_json(staging.path("curves.json"))?;
+    // For tools that read only lines and cubics (NEF's and EMAP's evaluators).
+    out_curves
+        .to_beziers()
+        .write_json(staging.path("curves.bezier.json"))?;
     out_curves.write_obj(staging.path("curves.obj"), 100)?;
     let n = cfg.previews.min(scene.views.len());
     for k in 0..n {

@@ -97,7 +97,9 @@ pub fn ideal_edges(
         let pts = match curve {
             Curve::Line { start, end } => vec![*start, *end],
             Curve::Polyline { points } => points.clone(),
-            Curve::Cubic { .. } => curve.sample_uniform_t(256),
+            Curve::Cubic { .. } | Curve::Arc { .. } | Curve::Circle { .. } => {
+                curve.sample_uniform_t(256)
+            }
         };
         for seg in pts.windows(2) {
             let (a, b) = (seg[0], seg[1]);

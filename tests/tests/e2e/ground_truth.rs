@@ -163,3 +163,77 @@ fn the_features_file_of_00000325_gives_its_readmes_counts() {
         assert!(p.iter().all(|&v| (-1e-9..=1.0 + 1e-9).contains(&v)), "{p}");
     }
 }
+
+/// The GT's own graph as our curves: its pieces as polylines, with a junction wherever three
+/// or more of their ends meet.
+fn graph_as_curves(g: &nef_eval::GtGraph) -> CurveSet {
+    use nef_curves::{Curve, CurveEnd, End, Junction};
+    let curves: Vec<Curve> = g
+        .pieces
+        .iter()
+        .map(|p| Curve::Polyline { points: p.clone() })
+        .collect();
+    let junctions = g
+        .junctions
+        .iter()
+        .map(|&position| Junction {
+            position,
+            ends: curves
+                .iter()
+                .enumerate()
+                .flat_map(|(i, c)| {
+                    [(c.start(), End::Start), (c.end(), End::End)]
+                        .into_iter()
+                        .filter(|(q, _)| (q - position).norm() < 1e-12)
+                        .map(move |(_, end)| CurveEnd { curve: i, end })
+                })
+                .collect(),
+        })
+        .collect();
+    CurveSet { curves, junctions }
+}
+
+#[test]
+#[cfg_attr(not(nef_data), ignore = "needs NEF_DATA (the shared real data)")]
+fn the_wireframe_graph_of_both_abc_objects() {
+    // 00000006: its 32 sharp curves meet at 18 vertices of three or more; 00000325: its 21
+    // lines (its README) at 14.
+    for (id, pieces, junctions) in [("00000006", 32, 18), ("00000325", 21, 14)] {
+        let Some(dir) = common::abc_object(id) else {
+            return;
+        };
+        let gt = nef_eval::load_ground_truth(dir.join("gt"), None).unwrap();
+        let g = gt.graph.clone().expect("ABC ground truth has a graph");
+        eprintln!(
+            "{id}: {} pieces, {} junctions",
+            g.pieces.len(),
+            g.junctions.len()
+        );
+        assert_eq!(
+            (g.pieces.len(), g.junctions.len()),
+            (pieces, junctions),
+            "{id}"
+        );
+        // The perfect answer scores 1 everywhere.
+        let t = evaluate_curves(&graph_as_curves(&g), &gt, Protocols::Nef)
+            .topology
+            .unwrap();
+        assert_eq!(
+            (
+                t.curve_precision,
+                t.curve_recall,
+                t.junction_precision,
+                t.junction_recall
+            ),
+            (1.0, 1.0, 1.0, 1.0),
+            "{id}: {t:?}"
+        );
+    }
+    // The original NEF's curves of 00000006, 0.0066 off by its voxel map: few within 0.01.
+    let Some(dir) = common::abc_object("00000006") else {
+        return;
+    };
+    let t = score(&stage2(&dir), &dir.join("gt")).topology.unwrap();
+    eprintln!("NEF's stage 2 on 00000006: {t:?}");
+    assert!(t.curve_recall < 0.5 && t.curves == 42, "{t:?}");
+}

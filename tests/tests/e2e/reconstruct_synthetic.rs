@@ -56,6 +56,7 @@ fn reconstructs_a_box_and_its_outputs_parse_back() {
     // Every file is there and parses.
     for f in [
         "curves.json",
+        "curves.bezier.json",
         "curves.obj",
         "points.ply",
         "field.nef",
@@ -68,6 +69,11 @@ fn reconstructs_a_box_and_its_outputs_parse_back() {
     }
     let curves = CurveSet::read_json(out.join("curves.json")).unwrap();
     assert_eq!(curves.len(), report.counts.curves);
+    // The Bezier copy: only lines and cubics, the arcs and circles cut into pieces.
+    let bez = CurveSet::read_json(out.join("curves.bezier.json")).unwrap();
+    assert_eq!(bez, curves.to_beziers());
+    let c = &report.counts;
+    assert!(bez.len() >= c.lines + c.cubics + 8 * c.circles + c.arcs);
     let cloud = nef_cloud::read_ply(out.join("points.ply"), nef_cloud::Frame::World).unwrap();
     assert_eq!(cloud.len(), report.counts.points);
     // The report reads back typed, with the settings it ran with.

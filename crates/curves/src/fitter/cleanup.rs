@@ -9,20 +9,27 @@ use super::geom::{
 };
 use super::index::{KdIndex, P3, dist2, dot, sub};
 use super::optim::{Adam, Bundle, ChamferSpec, Layout, Targets, Work, chamfer_gradient};
-use super::{CleanupConfig, SampleCount, Stage2Config};
+use super::{CleanupConfig, SampleCount, Stage2Config, arcs};
 
 /// A fitted curve in the normalised frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) enum Piece {
     Line([P3; 2]),
+    /// Start, a point between, end.
+    Arc([P3; 3]),
+    /// Three points in the order of travel.
+    Circle([P3; 3]),
     Cubic([P3; 4]),
 }
 
 impl Piece {
-    fn ctrl(&self) -> &[P3] {
+    /// Dense samples (about two per spacing).
+    fn dense(&self) -> Vec<P3> {
         match self {
-            Piece::Line(l) => l,
-            Piece::Cubic(c) => c,
+            Piece::Line(l) => dense(l),
+            Piece::Arc(a) => arcs::dense_arc(a, false),
+            Piece::Circle(a) => arcs::dense_arc(a, true),
+            Piece::Cubic(c) => dense(c),
         }
     }
 }
@@ -51,7 +58,8 @@ impl Cleaned {
     }
 
     /// Connected groups of curves in which every junction joins exactly two
-    /// ends and no end is free: loops such as a circle made of cubics.
+    /// ends and no end is free: loops such as a circle made of cubics, and
+    /// full circles.
     pub(crate) fn closed_chains(&self) -> usize {
         let n = self.curves.len();
         let mut uf = UnionFind::new(n);
@@ -72,6 +80,9 @@ impl Cleaned {
         }
         let mut bad = vec![false; n];
         for c in 0..n {
+            if matches!(self.curves[c], Piece::Circle(_)) {
+                continue;
+            }
             if !degree_ok[c] || !joined[c][0] || !joined[c][1] {
                 bad[uf.find(c)] = true;
             }
@@ -126,7 +137,7 @@ pub(crate) struct Fit {
 
 /// Coverage and chamfer distances of the final curves against `points`.
 pub(crate) fn measure(c: &Cleaned, points: &[P3], radius: f64) -> Fit {
-    let samples: Vec<P3> = c.curves.iter().flat_map(|k| dense(k.ctrl())).collect();
+    let samples: Vec<P3> = c.curves.iter().flat_map(Piece::dense).collect();
     if samples.is_empty() || points.is_empty() {
         return Fit::default();
     }
@@ -257,7 +268,13 @@ pub(crate) fn run(
     if cfg.refine_steps > 0 {
         graph.refine(refine_targets, cfg, stage2, seed, progress);
     }
-    graph.finish(targets, cfg.support_radius, cfg.line_tolerance)
+    graph.finish(
+        targets,
+        cfg.support_radius,
+        cfg.line_tolerance,
+        cfg.arc_tolerance,
+        cfg.join_reach,
+    )
 }
 
 /// Cuts off the leading and trailing runs of `covered` samples (`s`, uniform
@@ -823,43 +840,42 @@ impl Graph {
         }
     }
 
-    /// Compacts indices and turns cubics into lines where the chord fits
-    /// the points they explain about as well (mean distance at most
-    /// `line_tol` more).
-    fn finish(self, targets: &[P3], radius: f64, line_tol: Option<f64>) -> Cleaned {
-        let owned = match line_tol {
-            Some(_) => self.assign(targets, radius),
-            None => Vec::new(),
+    /// Chooses each curve's primitive and compacts indices: a cubic becomes
+    /// its chord where the chord fits the points it explains about as well
+    /// (mean distance at most `line_tol` more), else an arc where an arc
+    /// does (`arc_tol`); arcs of one circle meeting in two-curve junctions
+    /// then merge into longer arcs and circles.
+    fn finish(
+        self,
+        targets: &[P3],
+        radius: f64,
+        line_tol: Option<f64>,
+        arc_tol: Option<f64>,
+        reach: f64,
+    ) -> Cleaned {
+        let mut owned = if line_tol.is_some() || arc_tol.is_some() {
+            self.assign(targets, radius)
+        } else {
+            vec![Vec::new(); self.curves.len()]
         };
-        let mut index = vec![usize::MAX; self.curves.len()];
+        let mut pieces: Vec<Option<Piece>> = self
+            .curves
+            .par_iter()
+            .zip(&owned)
+            .map(|(c, idx)| c.map(|c| choose_piece(&c, targets, idx, line_tol, arc_tol)))
+            .collect();
+        let mut junctions = self.junctions;
+        if let Some(tol) = arc_tol {
+            arcs::merge_arcs(&mut pieces, &mut junctions, &mut owned, targets, tol, reach);
+        }
+        let mut index = vec![usize::MAX; pieces.len()];
         let mut curves = Vec::new();
-        for (i, c) in self.curves.iter().enumerate() {
+        for (i, c) in pieces.into_iter().enumerate() {
             let Some(c) = c else { continue };
             index[i] = curves.len();
-            let straight = line_tol.is_some_and(|tol| {
-                let chord = [c[0], c[3]];
-                if !(norm(&sub(&c[3], &c[0])) > 0.0) {
-                    return false;
-                }
-                let cs = KdIndex::new(&dense(c));
-                let ls = KdIndex::new(&dense(&chord));
-                // The chord also has to stay near the cubic (a guard for
-                // curves with little data).
-                let far = 4.0 * tol.max(0.5);
-                dense(c)
-                    .iter()
-                    .all(|p| seg_dist2(p, &c[0], &c[3]) <= far * far)
-                    && mean_distance(targets, &owned[i], &ls)
-                        <= mean_distance(targets, &owned[i], &cs) + tol
-            });
-            curves.push(if straight {
-                Piece::Line([c[0], c[3]])
-            } else {
-                Piece::Cubic(*c)
-            });
+            curves.push(c);
         }
-        let junctions = self
-            .junctions
+        let junctions = junctions
             .into_iter()
             .flatten()
             .filter_map(|j| {
@@ -877,6 +893,47 @@ impl Graph {
             .collect();
         Cleaned { curves, junctions }
     }
+}
+
+/// The primitive for one cubic: its chord, an arc, or the cubic itself.
+fn choose_piece(
+    c: &[P3; 4],
+    targets: &[P3],
+    owned: &[u32],
+    line_tol: Option<f64>,
+    arc_tol: Option<f64>,
+) -> Piece {
+    let samples = dense(c);
+    // A bow under one spacing is below what the points resolve.
+    let within_a_spacing = |pts: &[P3]| pts.iter().all(|p| seg_dist2(p, &c[0], &c[3]) <= 1.0);
+    let straight = line_tol.is_some_and(|tol| {
+        let chord = [c[0], c[3]];
+        if !(norm(&sub(&c[3], &c[0])) > 0.0) {
+            return false;
+        }
+        let cs = KdIndex::new(&samples);
+        let ls = KdIndex::new(&dense(&chord));
+        // The chord also has to stay near the cubic (a guard for
+        // curves with little data).
+        let far = 4.0 * tol.max(0.5);
+        samples
+            .iter()
+            .all(|p| seg_dist2(p, &c[0], &c[3]) <= far * far)
+            && (within_a_spacing(&samples)
+                || mean_distance(targets, owned, &ls) <= mean_distance(targets, owned, &cs) + tol)
+    });
+    if straight {
+        return Piece::Line([c[0], c[3]]);
+    }
+    if let Some(tol) = arc_tol
+        && let Some(a) = arcs::arc_for_cubic(c, &samples, targets, owned, tol)
+    {
+        if line_tol.is_some() && within_a_spacing(&arcs::dense_arc(&a, false)) {
+            return Piece::Line([c[0], c[3]]);
+        }
+        return Piece::Arc(a);
+    }
+    Piece::Cubic(*c)
 }
 
 /// Largest distance (spacings) a merged curve may stray from the two it
@@ -986,7 +1043,7 @@ mod tests {
                 [[f, 0.0, 0.0], [0.0, f, 0.0], [0.0, 0.0, f]]
             })
             .collect();
-        let out = g.finish(&pts, 3.0, Some(0.05));
+        let out = g.finish(&pts, 3.0, Some(0.05), Some(0.05), 8.0);
         assert_eq!(out.junctions.len(), 1);
         let j = &out.junctions[0];
         assert_eq!(j.ends.len(), 3);

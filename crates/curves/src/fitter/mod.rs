@@ -43,6 +43,7 @@
 //! step, and every reduction runs in a fixed order, so the result does not
 //! depend on the number of threads.
 
+mod arcs;
 mod cleanup;
 mod geom;
 mod index;
@@ -281,9 +282,17 @@ pub struct CleanupConfig {
     /// Largest turn (degrees) at a junction that still counts as smooth.
     pub smooth_angle: f64,
     /// Replace a cubic by its chord when that raises the mean distance of
-    /// the points it explains by at most this much (spacings); `None` keeps
-    /// every curve a cubic.
+    /// the points it explains by at most this much (spacings), or when the
+    /// cubic (or the arc that would replace it) strays less than one spacing
+    /// from the chord; `None` keeps every curve a cubic.
     pub line_tolerance: Option<f64>,
+    /// Replace a cubic that is not a line by the circular arc through its
+    /// ends that fits best, when that raises the mean distance of the points
+    /// it explains by at most this much (spacings), and merge arcs of one
+    /// circle that meet in a two-curve junction (into a circle when they
+    /// close); `None` fits no arcs.
+    #[serde(default = "default_arc_tolerance")]
+    pub arc_tolerance: Option<f64>,
     /// Adam steps of a final refinement that keeps junctions shared (same
     /// settings as stage 2 otherwise); 0 for none.
     pub refine_steps: usize,
@@ -330,6 +339,11 @@ impl Default for FitConfig {
     }
 }
 
+/// The arc tolerance of [`CleanupConfig::default`] (spacings).
+fn default_arc_tolerance() -> Option<f64> {
+    Some(0.05)
+}
+
 impl Default for CleanupConfig {
     fn default() -> Self {
         Self {
@@ -347,6 +361,7 @@ impl Default for CleanupConfig {
             merge_tolerance: Some(0.1),
             smooth_angle: 35.0,
             line_tolerance: Some(0.05),
+            arc_tolerance: default_arc_tolerance(),
             refine_steps: 150,
             refine_lr: 0.2,
             refine_noise: 1.0,
@@ -504,6 +519,9 @@ impl FitConfig {
             if let Some(l) = c.line_tolerance {
                 pos("cleanup.line_tolerance", l)?;
             }
+            if let Some(a) = c.arc_tolerance {
+                pos("cleanup.arc_tolerance", a)?;
+            }
             if let Some(t) = c.trim_overlap {
                 pos("cleanup.trim_overlap", t)?;
             }
@@ -565,6 +583,12 @@ pub struct FitStats {
     pub stage1_lines: usize,
     /// Lines in the final set.
     pub lines: usize,
+    /// Circular arcs in the final set.
+    #[serde(default)]
+    pub arcs: usize,
+    /// Full circles in the final set.
+    #[serde(default)]
+    pub circles: usize,
     /// Cubics in the final set.
     pub cubics: usize,
     /// Junctions in the final set.
@@ -589,6 +613,8 @@ impl FitStats {
     pub fn counts(&self) -> KindCounts {
         KindCounts {
             lines: self.lines,
+            arcs: self.arcs,
+            circles: self.circles,
             cubics: self.cubics,
             polylines: 0,
         }
@@ -704,6 +730,8 @@ pub fn fit_with_progress(
         stage1_rounds: s1.rounds,
         stage1_lines: s1.lines.len(),
         lines: counts.lines,
+        arcs: counts.arcs,
+        circles: counts.circles,
         cubics: counts.cubics,
         junctions: set.junctions.len(),
         closed_chains: result.closed_chains(),
@@ -854,6 +882,12 @@ impl LocalFrame {
             .iter()
             .map(|k| match k {
                 cleanup::Piece::Line(l) => Curve::line(self.to_world(&l[0]), self.to_world(&l[1])),
+                cleanup::Piece::Arc(a) => Curve::Arc {
+                    points: a.map(|p| self.to_world(&p)),
+                },
+                cleanup::Piece::Circle(a) => Curve::Circle {
+                    points: a.map(|p| self.to_world(&p)),
+                },
                 cleanup::Piece::Cubic(q) => Curve::cubic(q.map(|p| self.to_world(&p))),
             })
             .collect();
