@@ -32,7 +32,9 @@ pub struct GtGraph {
     pub junctions: Vec<Point3<f64>>,
 }
 
-/// Scores of the wireframe graph (fractions; the error in world units).
+/// Scores of the wireframe graph (fractions; the error in world units). A
+/// share of nothing is 1: a GT without junctions has all its junctions
+/// recalled, and a prediction without curves claims nothing wrong.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TopologyMetrics {
     /// Share of our curves that match a GT piece (alone or in a chain).
@@ -271,7 +273,8 @@ pub fn topology_metrics(set: &CurveSet, gt: &GtGraph) -> TopologyMetrics {
             err += d;
         }
     }
-    let frac = |a: usize, b: usize| if b == 0 { 0.0 } else { a as f64 / b as f64 };
+    // Nothing to find is all found, and nothing claimed is nothing wrong.
+    let frac = |a: usize, b: usize| if b == 0 { 1.0 } else { a as f64 / b as f64 };
     TopologyMetrics {
         curve_precision: frac(our_used.iter().filter(|&&u| u).count(), ours.len()),
         curve_recall: frac(gt_used.iter().filter(|&&u| u).count(), theirs.len()),
@@ -351,6 +354,27 @@ mod tests {
             });
         }
         set
+    }
+
+    #[test]
+    fn a_circle_has_no_junctions_to_miss() {
+        let ring: Vec<Point3<f64>> = (0..=64)
+            .map(|k| {
+                let a = std::f64::consts::TAU * f64::from(k % 64) / 64.0;
+                p(0.5 + 0.3 * a.cos(), 0.5 + 0.3 * a.sin(), 0.5)
+            })
+            .collect();
+        let g = GtGraph::from_polylines(&[ring.clone()]);
+        assert_eq!((g.pieces.len(), g.junctions.len()), (1, 0));
+        let set = CurveSet::new(vec![Curve::Polyline { points: ring }]);
+        let m = topology_metrics(&set, &g);
+        assert_eq!(
+            (m.curve_precision, m.curve_recall, m.junction_precision, m.junction_recall),
+            (1.0, 1.0, 1.0, 1.0),
+            "{m:?}"
+        );
+        let m = topology_metrics(&CurveSet::default(), &g);
+        assert_eq!((m.curve_precision, m.curve_recall), (1.0, 0.0));
     }
 
     #[test]
