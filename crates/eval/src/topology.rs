@@ -369,7 +369,12 @@ mod tests {
         let set = CurveSet::new(vec![Curve::Polyline { points: ring }]);
         let m = topology_metrics(&set, &g);
         assert_eq!(
-            (m.curve_precision, m.curve_recall, m.junction_precision, m.junction_recall),
+            (
+                m.curve_precision,
+                m.curve_recall,
+                m.junction_precision,
+                m.junction_recall
+            ),
             (1.0, 1.0, 1.0, 1.0),
             "{m:?}"
         );

@@ -142,7 +142,19 @@ impl Harness {
             Target::Obj => {
                 text().is_some_and(|t| nef_data::gt::parse_obj_vertices(t, Path::new(name)).is_ok())
             }
-            Target::CurveJson => text().is_some_and(|t| CurveSet::from_json_str(t, name).is_ok()),
+            // An accepted set is also measured, sampled and cut into Beziers.
+            Target::CurveJson => text().is_some_and(|t| {
+                CurveSet::from_json_str(t, name).is_ok_and(|set| {
+                    let pieces = set.to_beziers().len();
+                    let samples: usize = set
+                        .curves
+                        .iter()
+                        .map(|c| c.sample_uniform_t(16).len())
+                        .sum();
+                    std::hint::black_box((set.total_length(), pieces));
+                    samples == 16 * set.len()
+                })
+            }),
             Target::NefRecord => text().is_some_and(|t| {
                 CurveSet::from_nef_record_str(t, Frame::NefVoxel256, name).is_ok()
             }),

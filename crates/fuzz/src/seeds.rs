@@ -394,6 +394,8 @@ fn small_curves() -> CurveSet {
         Curve::Polyline {
             points: vec![p(0.1, 0.8, 0.3), p(0.1, 0.5, 0.35), p(0.1, 0.2, 0.3)],
         },
+        Curve::arc(p(0.9, 0.8, 0.3), p(0.7, 0.9, 0.3), p(0.5, 0.8, 0.3)),
+        Curve::circle(p(0.5, 0.5, 0.6), p(0.6, 0.6, 0.6), p(0.7, 0.5, 0.6)),
     ]);
     set.junctions.push(Junction {
         position: p(0.9, 0.2, 0.3),
