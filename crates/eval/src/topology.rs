@@ -364,7 +364,7 @@ mod tests {
                 p(0.5 + 0.3 * a.cos(), 0.5 + 0.3 * a.sin(), 0.5)
             })
             .collect();
-        let g = GtGraph::from_polylines(&[ring.clone()]);
+        let g = GtGraph::from_polylines(std::slice::from_ref(&ring));
         assert_eq!((g.pieces.len(), g.junctions.len()), (1, 0));
         let set = CurveSet::new(vec![Curve::Polyline { points: ring }]);
         let m = topology_metrics(&set, &g);
