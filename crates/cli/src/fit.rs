@@ -28,6 +28,10 @@ pub struct FitArgs {
     /// Points per cubic in the OBJ file.
     #[arg(long, default_value_t = 64, value_name = "N")]
     pub obj_samples: usize,
+    /// Also write the curves with every arc and circle as cubic Beziers (our curve JSON),
+    /// for tools that read only lines and cubics (NEF's and EMAP's evaluators).
+    #[arg(long, value_name = "curves.bezier.json")]
+    pub bezier: Option<PathBuf>,
     /// Print the fit statistics as one JSON object on stdout (no progress bar).
     #[arg(long)]
     pub json: bool,
@@ -49,6 +53,7 @@ struct Report<'a> {
     frame: &'static str,
     output: String,
     obj: Option<String>,
+    bezier: Option<String>,
     mode: &'static str,
     curves: usize,
     #[serde(flatten)]
@@ -111,6 +116,9 @@ pub fn run(args: &FitArgs, quiet: bool) -> Result<()> {
     if let Some(obj) = &args.obj {
         out.curves.write_obj(obj, args.obj_samples)?;
     }
+    if let Some(bezier) = &args.bezier {
+        out.curves.to_beziers().write_json(bezier)?;
+    }
     let s = &out.stats;
     if args.json {
         let report = Report {
@@ -118,6 +126,7 @@ pub fn run(args: &FitArgs, quiet: bool) -> Result<()> {
             frame: args.frame.name(),
             output: args.output.display().to_string(),
             obj: args.obj.as_ref().map(|p| p.display().to_string()),
+            bezier: args.bezier.as_ref().map(|p| p.display().to_string()),
             mode: if args.original { "original" } else { "default" },
             curves: out.curves.len(),
             stats: s,
@@ -139,8 +148,8 @@ pub fn run(args: &FitArgs, quiet: bool) -> Result<()> {
             100.0 * s.explained_fraction
         );
         println!("wrote {}", args.output.display());
-        if let Some(obj) = &args.obj {
-            println!("wrote {}", obj.display());
+        for extra in [&args.obj, &args.bezier].into_iter().flatten() {
+            println!("wrote {}", extra.display());
         }
     }
     Ok(())
@@ -157,6 +166,7 @@ mod tests {
             output,
             obj: None,
             obj_samples: 64,
+            bezier: None,
             json: true,
             original: false,
             seed: 0,
@@ -234,5 +244,29 @@ mod tests {
         assert_eq!(set.len(), 4);
         let text = std::fs::read_to_string(&obj).unwrap();
         assert_eq!(text.lines().filter(|l| l.starts_with("l ")).count(), 4);
+    }
+
+    #[test]
+    fn a_ring_of_points_is_a_circle_and_its_bezier_copy_has_cubics() {
+        let dir = tempfile::tempdir().unwrap();
+        let ply = dir.path().join("ring.ply");
+        let pts: Vec<_> = (0..600)
+            .map(|i| {
+                let a = std::f64::consts::TAU * i as f64 / 600.0;
+                nalgebra::Point3::new(0.5 + 0.3 * a.cos(), 0.5 + 0.3 * a.sin(), 0.5)
+            })
+            .collect();
+        let cloud = nef_cloud::PointCloud::new(pts);
+        nef_cloud::write_ply(&ply, &cloud, Frame::World, nef_cloud::PlyEncoding::Ascii).unwrap();
+        let out = dir.path().join("curves.json");
+        let bez = dir.path().join("curves.bezier.json");
+        let mut a = args(ply, out.clone());
+        a.bezier = Some(bez.clone());
+        run(&a, true).unwrap();
+        let set = nef_curves::CurveSet::read_json(&out).unwrap();
+        let k = set.count_by_kind();
+        assert_eq!((set.len(), k.circles), (1, 1), "{k}");
+        let pieces = nef_curves::CurveSet::read_json(&bez).unwrap();
+        assert_eq!(pieces.count_by_kind().cubics, 8);
     }
 }

@@ -10,7 +10,7 @@
 use nalgebra::Point3;
 
 use super::cleanup::{JunctionOut, Piece};
-use super::geom::{lerp, norm, scale};
+use super::geom::{lerp, norm, scale, seg_dist2};
 use super::index::{KdIndex, P3, dot, sub};
 use super::optim::eval_ctrl;
 use crate::CircleFrame;
@@ -41,22 +41,40 @@ pub(crate) fn dense_arc(points: &[P3; 3], full: bool) -> Vec<P3> {
     }
 }
 
-/// Mean distance from the points `idx` of `targets` to dense samples of a curve.
+/// Distances from the points `idx` of `targets` to the polyline through a
+/// curve's dense samples (the nearest sample's two segments), so that the
+/// sampling step adds no floor to them.
+fn curve_distances<'a>(
+    samples: &'a [P3],
+    targets: &'a [P3],
+    idx: &'a [u32],
+) -> impl Iterator<Item = f64> + 'a {
+    let tree = (!samples.is_empty()).then(|| KdIndex::new(samples));
+    idx.iter().filter_map(move |&i| {
+        let q = &targets[i as usize];
+        let (k, d2) = tree.as_ref()?.nearest(q)?;
+        let mut best = d2;
+        if k > 0 {
+            best = best.min(seg_dist2(q, &samples[k - 1], &samples[k]));
+        }
+        if k + 1 < samples.len() {
+            best = best.min(seg_dist2(q, &samples[k], &samples[k + 1]));
+        }
+        Some(best.sqrt())
+    })
+}
+
+/// Mean distance from the points `idx` of `targets` to a curve given by
+/// dense samples (0 for no points).
 fn mean_sample_distance(samples: &[P3], targets: &[P3], idx: &[u32]) -> f64 {
     if idx.is_empty() || samples.is_empty() {
         return 0.0;
     }
-    let tree = KdIndex::new(samples);
-    idx.iter()
-        .map(|&i| {
-            tree.nearest(&targets[i as usize])
-                .map_or(0.0, |(_, d2)| d2.sqrt())
-        })
-        .sum::<f64>()
-        / idx.len() as f64
+    curve_distances(samples, targets, idx).sum::<f64>() / idx.len() as f64
 }
 
-/// The arc through the cubic's ends that best fits the points it explains,
+/// The arc through the cubic's ends (a `free` end, in no junction, moved onto
+/// the points' least-squares circle) that best fits the points it explains,
 /// if it explains them about as well as the cubic (mean distance at most
 /// `tol` spacings more, or the Bayesian information criterion prefers it)
 /// and stays within `4 max(tol, 0.5)` spacings of the cubic everywhere.
@@ -69,12 +87,15 @@ fn mean_sample_distance(samples: &[P3], targets: &[P3], idx: &[u32]) -> f64 {
 /// when `n ln(rss_arc / rss_cubic) <= 4 ln n` for `n >= 8` points.
 pub(crate) fn arc_for_cubic(
     c: &[P3; 4],
+    free: [bool; 2],
     cubic_samples: &[P3],
     targets: &[P3],
     idx: &[u32],
     tol: f64,
 ) -> Option<[P3; 3]> {
-    let arc = best_arc(&c[0], &c[3], &eval_ctrl(c, 0.5), targets, idx)?;
+    // A free end (in no junction) moves onto the points' circle.
+    let (p0, p3) = free_ends_on_circle(&c[0], !free[0], &c[3], !free[1], targets, idx);
+    let arc = best_arc(&p0, &p3, &eval_ctrl(c, 0.5), targets, idx)?;
     let f = frame(&arc, false)?;
     let far = 4.0 * tol.max(0.5);
     if !cubic_samples.iter().all(|p| f.distance(&pt(p)) <= far) {
@@ -95,16 +116,16 @@ fn fits_all_along(arc: &[P3], cubic: &[P3], targets: &[P3], idx: &[u32]) -> bool
         return true;
     }
     let ct = KdIndex::new(cubic);
-    let at = KdIndex::new(arc);
     let mut bins = [(0usize, 0.0f64); 4];
-    for &i in idx {
-        let q = &targets[i as usize];
-        let (Some((k, dc)), Some((_, da))) = (ct.nearest(q), at.nearest(q)) else {
+    let da = curve_distances(arc, targets, idx);
+    let dc = curve_distances(cubic, targets, idx);
+    for ((&i, a), c) in idx.iter().zip(da).zip(dc) {
+        let Some((k, _)) = ct.nearest(&targets[i as usize]) else {
             continue;
         };
         let b = (k * 4 / cubic.len()).min(3);
         bins[b].0 += 1;
-        bins[b].1 += da.sqrt() - dc.sqrt();
+        bins[b].1 += a - c;
     }
     bins.iter().all(|&(n, sum)| n < 5 || sum / n as f64 <= 0.25)
 }
@@ -183,16 +204,10 @@ fn best_arc(p0: &P3, p3: &P3, through: &P3, targets: &[P3], idx: &[u32]) -> Opti
     Some(arc_at(s, psi))
 }
 
-/// Sum of squared distances from the points `idx` of `targets` to dense
-/// samples of a curve.
+/// Sum of squared distances from the points `idx` of `targets` to a curve
+/// given by dense samples.
 fn sample_rss(samples: &[P3], targets: &[P3], idx: &[u32]) -> f64 {
-    if idx.is_empty() || samples.is_empty() {
-        return 0.0;
-    }
-    let tree = KdIndex::new(samples);
-    idx.iter()
-        .map(|&i| tree.nearest(&targets[i as usize]).map_or(0.0, |(_, d2)| d2))
-        .sum()
+    curve_distances(samples, targets, idx).map(|d| d * d).sum()
 }
 
 fn cross(a: &P3, b: &P3) -> P3 {
@@ -569,6 +584,40 @@ fn join_free_arcs(
                 }
                 let mut data = owned[ia].clone();
                 data.extend_from_slice(&owned[ib]);
+                if fa.sweep + fb.sweep >= 0.98 * std::f64::consts::TAU {
+                    // They close the circle: one circle if their other ends
+                    // meet each other alone, or are free and near too.
+                    let (a_far, b_far) = ((ia, !a_end), (ib, !b_end));
+                    let other = junctions.iter().position(|o| {
+                        o.as_ref().is_some_and(|o| {
+                            o.ends.len() == 2 && o.ends.contains(&a_far) && o.ends.contains(&b_far)
+                        })
+                    });
+                    let both_free = !joined[ia][usize::from(!a_end)]
+                        && !joined[ib][usize::from(!b_end)]
+                        && norm(&sub(&a[0], &b[2])) <= reach;
+                    if other.is_none() && !both_free {
+                        continue;
+                    }
+                    let Some(circle) = fit_circle(targets, &data)
+                        .and_then(|fit| circle_points(fit, &a[0], &fa.normal))
+                    else {
+                        continue;
+                    };
+                    let mut pair = dense_arc(&a, false);
+                    pair.extend(dense_arc(&b, false));
+                    if !prefer_simpler(&dense_arc(&circle, true), &pair, targets, &data, tol, 4.0) {
+                        continue;
+                    }
+                    curves[ia] = Some(Piece::Circle(circle));
+                    curves[ib] = None;
+                    owned[ia] = data;
+                    owned[ib].clear();
+                    if let Some(oi) = other {
+                        junctions[oi] = None;
+                    }
+                    return true;
+                }
                 let join = lerp(&a[2], &b[0], 0.5);
                 let (p0, p1) = free_ends_on_circle(
                     &a[0],
@@ -676,7 +725,8 @@ mod tests {
             .collect();
         let idx: Vec<u32> = (0..targets.len() as u32).collect();
         let samples: Vec<P3> = super::super::geom::sample(&c, 200).collect();
-        let arc = arc_for_cubic(&c, &samples, &targets, &idx, 0.05).expect("an arc");
+        let arc =
+            arc_for_cubic(&c, [false, false], &samples, &targets, &idx, 0.05).expect("an arc");
         let f = frame(&arc, false).unwrap();
         assert!(f.center.coords.norm() < 0.05, "{:?}", f.center);
         assert!((f.radius - r).abs() < 0.05, "{}", f.radius);
@@ -690,7 +740,7 @@ mod tests {
         ];
         let targets: Vec<P3> = super::super::geom::sample(&s, 300).collect();
         let idx: Vec<u32> = (0..targets.len() as u32).collect();
-        assert!(arc_for_cubic(&s, &targets, &targets, &idx, 0.05).is_none());
+        assert!(arc_for_cubic(&s, [false, false], &targets, &targets, &idx, 0.05).is_none());
     }
 
     #[test]

@@ -862,7 +862,11 @@ impl Graph {
             .curves
             .par_iter()
             .zip(&owned)
-            .map(|(c, idx)| c.map(|c| choose_piece(&c, targets, idx, line_tol, arc_tol)))
+            .zip(&self.at)
+            .map(|((c, idx), at)| {
+                let free = [at[0].is_none(), at[1].is_none()];
+                c.map(|c| choose_piece(&c, free, targets, idx, line_tol, arc_tol))
+            })
             .collect();
         let mut junctions = self.junctions;
         if let Some(tol) = arc_tol {
@@ -898,6 +902,7 @@ impl Graph {
 /// The primitive for one cubic: its chord, an arc, or the cubic itself.
 fn choose_piece(
     c: &[P3; 4],
+    free: [bool; 2],
     targets: &[P3],
     owned: &[u32],
     line_tol: Option<f64>,
@@ -926,7 +931,7 @@ fn choose_piece(
         return Piece::Line([c[0], c[3]]);
     }
     if let Some(tol) = arc_tol
-        && let Some(a) = arcs::arc_for_cubic(c, &samples, targets, owned, tol)
+        && let Some(a) = arcs::arc_for_cubic(c, free, &samples, targets, owned, tol)
     {
         if line_tol.is_some() && within_a_spacing(&arcs::dense_arc(&a, false)) {
             return Piece::Line([c[0], c[3]]);
