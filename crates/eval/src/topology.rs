@@ -302,16 +302,19 @@ mod tests {
         Point3::new(x, y, z)
     }
 
+    /// Corner `i` of the cube (bits of `i` pick the side on each axis).
+    fn corner(i: usize) -> Point3<f64> {
+        p(
+            0.2 + 0.5 * (i & 1) as f64,
+            0.2 + 0.5 * ((i >> 1) & 1) as f64,
+            0.2 + 0.5 * ((i >> 2) & 1) as f64,
+        )
+    }
+
     /// A unit cube's 12 edges as 3 polylines that share vertices: the
     /// bottom loop, the top loop, and the four uprights as one zigzag.
     fn cube_gt() -> Vec<Vec<Point3<f64>>> {
-        let c = |i: usize| {
-            p(
-                0.2 + 0.5 * (i & 1) as f64,
-                0.2 + 0.5 * ((i >> 1) & 1) as f64,
-                0.2 + 0.5 * ((i >> 2) & 1) as f64,
-            )
-        };
+        let c = corner;
         let bottom = vec![c(0), c(1), c(3), c(2), c(0)];
         let top = vec![c(4), c(5), c(7), c(6), c(4)];
         let up = vec![c(0), c(4)];
@@ -322,13 +325,7 @@ mod tests {
     }
 
     fn cube_curves() -> CurveSet {
-        let c = |i: usize| {
-            p(
-                0.2 + 0.5 * (i & 1) as f64,
-                0.2 + 0.5 * ((i >> 1) & 1) as f64,
-                0.2 + 0.5 * ((i >> 2) & 1) as f64,
-            )
-        };
+        let c = corner;
         let mut set = CurveSet::default();
         let mut at: Vec<Vec<CurveEnd>> = vec![Vec::new(); 8];
         for a in 0..8 {

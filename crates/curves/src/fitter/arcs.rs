@@ -400,36 +400,14 @@ pub(crate) fn merge_arcs(
             if fa.sweep + fb.sweep >= std::f64::consts::TAU * 0.98 {
                 // Two arcs that close the circle: one circle if their far
                 // ends meet each other alone.
-                let b_far = (eb.0, !eb.1);
-                let a_far = (ea.0, !ea.1);
-                let other = junctions.iter().position(|o| {
-                    o.as_ref().is_some_and(|o| {
-                        o.ends.len() == 2 && o.ends.contains(&a_far) && o.ends.contains(&b_far)
-                    })
-                });
-                let Some(oi) = other else { continue };
-                let mut data = owned[ea.0].clone();
-                data.extend_from_slice(&owned[eb.0]);
-                let Some(circle) = fit_circle(targets, &data)
-                    .and_then(|fit| circle_points(fit, &a[0], &fa.normal))
-                else {
+                let Some(oi) = pair_junction(junctions, (ea.0, !ea.1), (eb.0, !eb.1)) else {
                     continue;
                 };
-                if frame(&circle, true).is_none() {
-                    continue;
+                if close_pair(curves, owned, targets, tol, (ea.0, &a, &fa), (eb.0, &b)) {
+                    junctions[ji] = None;
+                    junctions[oi] = None;
+                    changed = true;
                 }
-                let mut pair = dense_arc(&a, false);
-                pair.extend(dense_arc(&b, false));
-                if !prefer_simpler(&dense_arc(&circle, true), &pair, targets, &data, tol, 4.0) {
-                    continue;
-                }
-                curves[ea.0] = Some(Piece::Circle(circle));
-                curves[eb.0] = None;
-                owned[ea.0] = data;
-                owned[eb.0].clear();
-                junctions[ji] = None;
-                junctions[oi] = None;
-                changed = true;
                 continue;
             }
             let mut data = owned[ea.0].clone();
@@ -467,6 +445,52 @@ pub(crate) fn merge_arcs(
             break;
         }
     }
+}
+
+/// The junction that joins exactly the two curve ends `a` and `b`.
+fn pair_junction(
+    junctions: &[Option<JunctionOut>],
+    a: (usize, bool),
+    b: (usize, bool),
+) -> Option<usize> {
+    junctions.iter().position(|o| {
+        o.as_ref()
+            .is_some_and(|o| o.ends.len() == 2 && o.ends.contains(&a) && o.ends.contains(&b))
+    })
+}
+
+/// Replaces arcs `a` and `b` (indices, oriented points, and `a`'s circle),
+/// which together close their circle, by the least-squares circle of their
+/// points when that fits them about as well (4 coordinates saved); the
+/// caller drops the junctions between them.
+fn close_pair(
+    curves: &mut [Option<Piece>],
+    owned: &mut [Vec<u32>],
+    targets: &[P3],
+    tol: f64,
+    (ia, a, fa): (usize, &[P3; 3], &CircleFrame),
+    (ib, b): (usize, &[P3; 3]),
+) -> bool {
+    let mut data = owned[ia].clone();
+    data.extend_from_slice(&owned[ib]);
+    let Some(circle) =
+        fit_circle(targets, &data).and_then(|fit| circle_points(fit, &a[0], &fa.normal))
+    else {
+        return false;
+    };
+    if frame(&circle, true).is_none() {
+        return false;
+    }
+    let mut pair = dense_arc(a, false);
+    pair.extend(dense_arc(b, false));
+    if !prefer_simpler(&dense_arc(&circle, true), &pair, targets, &data, tol, 4.0) {
+        return false;
+    }
+    curves[ia] = Some(Piece::Circle(circle));
+    curves[ib] = None;
+    owned[ia] = data;
+    owned[ib].clear();
+    true
 }
 
 /// Replaces arc `ea.0` by `merged` (from its far end to `eb.0`'s far end)
@@ -582,42 +606,25 @@ fn join_free_arcs(
                 if !same_circle(&a, &fa, &b, &fb) {
                     continue;
                 }
-                let mut data = owned[ia].clone();
-                data.extend_from_slice(&owned[ib]);
                 if fa.sweep + fb.sweep >= 0.98 * std::f64::consts::TAU {
                     // They close the circle: one circle if their other ends
                     // meet each other alone, or are free and near too.
-                    let (a_far, b_far) = ((ia, !a_end), (ib, !b_end));
-                    let other = junctions.iter().position(|o| {
-                        o.as_ref().is_some_and(|o| {
-                            o.ends.len() == 2 && o.ends.contains(&a_far) && o.ends.contains(&b_far)
-                        })
-                    });
+                    let other = pair_junction(junctions, (ia, !a_end), (ib, !b_end));
                     let both_free = !joined[ia][usize::from(!a_end)]
                         && !joined[ib][usize::from(!b_end)]
                         && norm(&sub(&a[0], &b[2])) <= reach;
-                    if other.is_none() && !both_free {
+                    if (other.is_none() && !both_free)
+                        || !close_pair(curves, owned, targets, tol, (ia, &a, &fa), (ib, &b))
+                    {
                         continue;
                     }
-                    let Some(circle) = fit_circle(targets, &data)
-                        .and_then(|fit| circle_points(fit, &a[0], &fa.normal))
-                    else {
-                        continue;
-                    };
-                    let mut pair = dense_arc(&a, false);
-                    pair.extend(dense_arc(&b, false));
-                    if !prefer_simpler(&dense_arc(&circle, true), &pair, targets, &data, tol, 4.0) {
-                        continue;
-                    }
-                    curves[ia] = Some(Piece::Circle(circle));
-                    curves[ib] = None;
-                    owned[ia] = data;
-                    owned[ib].clear();
                     if let Some(oi) = other {
                         junctions[oi] = None;
                     }
                     return true;
                 }
+                let mut data = owned[ia].clone();
+                data.extend_from_slice(&owned[ib]);
                 let join = lerp(&a[2], &b[0], 0.5);
                 let (p0, p1) = free_ends_on_circle(
                     &a[0],
