@@ -197,14 +197,22 @@ fn nef(r: &ReconstructReport) -> Option<&nef_eval::NefMetrics> {
     r.metrics.as_ref()?.nef.as_ref()
 }
 
+fn points_strict(r: &ReconstructReport) -> Option<&nef_eval::StrictMetrics> {
+    r.points_metrics.as_ref()?.strict.as_ref()
+}
+
 fn topo(r: &ReconstructReport) -> Option<&nef_eval::TopologyMetrics> {
     r.metrics.as_ref()?.topology.as_ref()
 }
 
 /// Columns: name, then these (header, decimals, value).
-const COLUMNS: [(&str, usize, Metric); 22] = [
+const COLUMNS: [(&str, usize, Metric); 23] = [
     ("Acc", 2, |r, _| strict(r).map(|m| m.accuracy)),
     ("Comp", 2, |r, _| strict(r).map(|m| m.completeness)),
+    // What the fitter lost: the curves' completeness less their points'.
+    ("dComp", 2, |r, _| {
+        Some(strict(r)?.completeness - points_strict(r)?.completeness)
+    }),
     ("F@.005", 1, |r, _| strict(r)?.fscore(0.005)),
     ("F@.01", 1, |r, _| strict(r)?.fscore(0.01)),
     ("F@.02", 1, |r, _| strict(r)?.fscore(0.02)),
@@ -238,7 +246,8 @@ fn table(rows: &[Row], before: &Calibration, after: &Calibration) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "Strict protocol: accuracy / completeness x1000, F in percent; NEF protocol: CD, P, R, F, IoU at 0.02; \
+        "Strict protocol: accuracy / completeness x1000, F in percent; dComp: the curves' \
+         completeness less that of the points they were fitted to; NEF protocol: CD, P, R, F, IoU at 0.02; \
          wireframe graph: cP / cR curve precision / recall, jP / jR junction precision / recall (matches \
          within 0.01); times in seconds; Msmp/s: training field samples (forward and backward) per second, millions; \
          g/smp: one training sample's time in random 4-byte gathers of this machine (lower is better; \

@@ -490,3 +490,55 @@ fn pure_noise_is_no_error() {
     out.curves.validate().unwrap();
     assert!(out.curves.len() <= 6, "{}", out.curves.len());
 }
+
+/// 2,000 points drawn at random on a unit square's four edges, noise 0.003:
+/// one closed loop of 4 lines with 4 two-curve junctions at the corners, for
+/// every one of 20 seeds.
+#[test]
+fn a_random_square_closes_for_every_seed() {
+    let corners = [
+        p(0.0, 0.0, 0.0),
+        p(1.0, 0.0, 0.0),
+        p(1.0, 1.0, 0.0),
+        p(0.0, 1.0, 0.0),
+    ];
+    let mut failures = Vec::new();
+    for seed in 0..20u64 {
+        let mut rng = Pcg64::seed_from_u64(1000 + seed);
+        let pts: Vec<Point3<f64>> = (0..2000)
+            .map(|_| {
+                let s: f64 = rng.random_range(0.0..4.0);
+                let k = (s.floor() as usize).min(3);
+                let (a, b) = (corners[k], corners[(k + 1) % 4]);
+                let n = Vector3::new(normal(&mut rng), normal(&mut rng), normal(&mut rng));
+                a + (b - a) * (s - k as f64) + n * 0.003
+            })
+            .collect();
+        let out = fit(&pts, &FitConfig::default()).unwrap();
+        let k = out.curves.count_by_kind();
+        let worst_corner = corners
+            .iter()
+            .map(|c| {
+                out.curves
+                    .junctions
+                    .iter()
+                    .map(|j| (j.position - c).norm())
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .fold(0.0f64, f64::max);
+        let ok = k.lines == 4
+            && out.curves.len() == 4
+            && out.curves.junctions.len() == 4
+            && out.curves.junctions.iter().all(|j| j.ends.len() == 2)
+            && out.stats.closed_chains == 1
+            && worst_corner < 0.01;
+        if !ok {
+            failures.push(format!(
+                "seed {seed}: {k}, {} junctions, {} closed, corner off by {worst_corner:.4}",
+                out.curves.junctions.len(),
+                out.stats.closed_chains
+            ));
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}

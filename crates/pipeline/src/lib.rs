@@ -12,6 +12,7 @@ use nef_curves::{CurveFitter, CurveSet, FitConfig, FitProgress, NefFitter};
 use nef_data::{EdgeDetector, EdgeMaps, EdgeOrigin, LoadOptions, Scene, SkippedView};
 use nef_eval::{Evaluation, Protocols};
 use nef_field::{AnyField, FieldKind};
+use nef_geometry::Point3;
 use nef_io::StagedDir;
 use nef_points::{ExtractConfig, ExtractStats, Extraction};
 use nef_render::{SilhouetteFilter, TrainConfig, TrainSummary};
@@ -282,6 +283,10 @@ pub struct ReconstructReport {
     pub extraction: ExtractStats,
     /// Both protocols' metrics, when the scene has ground truth.
     pub metrics: Option<Evaluation>,
+    /// The same for the edge points the curves were fitted to (no wireframe
+    /// graph): what the fitter had to work with.
+    #[serde(default)]
+    pub points_metrics: Option<Evaluation>,
     /// Why `metrics` is `null` (no ground truth, scoring off, ground truth unreadable).
     pub metrics_reason: Option<String>,
     /// The files written.
@@ -353,11 +358,16 @@ pub fn reconstruct_with(
         None => std::borrow::Cow::Borrowed(&curves),
     };
     let gt_dir = cfg.gt_dir.clone().unwrap_or_else(|| scene.gt_dir());
-    let (metrics, metrics_reason) = run.stage(
+    let out_points: Vec<Point3<f64>> = match output_map(&scene, cfg.frame) {
+        Some(s) => extraction.cloud.points.iter().map(|p| s.apply(p)).collect(),
+        None => extraction.cloud.points.clone(),
+    };
+    let (metrics, points_metrics, metrics_reason) = run.stage(
         Stage::Evaluate,
         format!("scoring against {}", gt_dir.display()),
-        |_| Ok(evaluate(&out_curves, &gt_dir, cfg)),
+        |_| Ok(evaluate(&out_curves, &out_points, &gt_dir, cfg)),
     )?;
+    drop(out_points);
     run.stage(Stage::Write, "writing curves and previews".into(), |_| {
         write_outputs(&scene, &curves, &out_curves, cfg, &staging)
     })?;
@@ -389,6 +399,7 @@ pub fn reconstruct_with(
         training: trained.summary(),
         extraction: extraction.stats,
         metrics,
+        points_metrics,
         metrics_reason,
         files: Vec::new(),
     };
@@ -549,16 +560,19 @@ fn fit(
 /// Evaluate: both protocols against the ground truth, when there is one and scoring is on.
 /// It never fails the run: without scores it says why (and warns when the ground truth is
 /// there but cannot be read).
+/// The curves' scores and the points' (when there are points).
 fn evaluate(
     curves: &CurveSet,
+    points: &[Point3<f64>],
     gt_dir: &Path,
     cfg: &ReconstructConfig,
-) -> (Option<Evaluation>, Option<String>) {
+) -> (Option<Evaluation>, Option<Evaluation>, Option<String>) {
     if !cfg.evaluate {
-        return (None, Some("scoring was turned off".into()));
+        return (None, None, Some("scoring was turned off".into()));
     }
     if !gt_dir.is_dir() {
         return (
+            None,
             None,
             Some(format!(
                 "no ground truth: {} does not exist",
@@ -567,14 +581,20 @@ fn evaluate(
         );
     }
     match nef_eval::load_ground_truth(gt_dir, None) {
-        Ok(gt) => (
-            Some(nef_eval::evaluate_curves(curves, &gt, Protocols::Both)),
-            None,
-        ),
+        Ok(gt) => {
+            let (c, p) = rayon::join(
+                || nef_eval::evaluate_curves(curves, &gt, Protocols::Both),
+                || {
+                    (!points.is_empty())
+                        .then(|| nef_eval::evaluate_points(points, &gt, Protocols::Both))
+                },
+            );
+            (Some(c), p, None)
+        }
         Err(e) => {
             let reason = format!("the ground truth cannot be read: {e}");
             tracing::warn!("no scores: {reason}");
-            (None, Some(reason))
+            (None, None, Some(reason))
         }
     }
 }
@@ -689,7 +709,6 @@ pub(crate) fn save_png(img: &image::RgbImage, path: &Path) -> Result<(), Pipelin
 mod tests {
     use super::*;
     use nef_curves::Curve;
-    use nef_geometry::Point3;
 
     #[test]
     fn scoring_never_fails_a_run_and_says_why_there_are_no_scores() {
@@ -699,21 +718,30 @@ mod tests {
         )]);
         let cfg = ReconstructConfig::default();
         let d = tempfile::tempdir().unwrap();
-        let (m, why) = evaluate(&curves, &d.path().join("gt"), &cfg);
-        assert!(m.is_none() && why.unwrap().contains("does not exist"));
+        let pts = [Point3::new(0.5, 0.0, 0.0)];
+        let (m, pm, why) = evaluate(&curves, &pts, &d.path().join("gt"), &cfg);
+        assert!(m.is_none() && pm.is_none() && why.unwrap().contains("does not exist"));
         // Unreadable ground truth: a features file that is not YAML.
         let gt = d.path().join("gt");
         std::fs::create_dir_all(&gt).unwrap();
         std::fs::write(gt.join("00000001_x_features_000.yml"), "curves: [").unwrap();
         std::fs::write(gt.join("stats.json"), "{").unwrap();
-        let (m, why) = evaluate(&curves, &gt, &cfg);
+        let (m, pm, why) = evaluate(&curves, &pts, &gt, &cfg);
         let why = why.unwrap();
-        assert!(m.is_none() && why.contains("cannot be read"), "{why}");
+        assert!(
+            m.is_none() && pm.is_none() && why.contains("cannot be read"),
+            "{why}"
+        );
         let off = ReconstructConfig {
             evaluate: false,
             ..ReconstructConfig::default()
         };
-        assert!(evaluate(&curves, &gt, &off).1.unwrap().contains("off"));
+        assert!(
+            evaluate(&curves, &pts, &gt, &off)
+                .2
+                .unwrap()
+                .contains("off")
+        );
         // Exact curves score.
         CurveSet::new(vec![Curve::line(
             Point3::new(0.0, 0.0, 0.0),
@@ -722,9 +750,21 @@ mod tests {
         .write_json(gt.join("curves.json"))
         .unwrap();
         std::fs::remove_file(gt.join("00000001_x_features_000.yml")).unwrap();
-        let (m, why) = evaluate(&curves, &gt, &cfg);
+        let along: Vec<Point3<f64>> = (0..=1000)
+            .map(|i| Point3::new(i as f64 / 1000.0, 0.0, 0.0))
+            .collect();
+        let (m, pm, why) = evaluate(&curves, &along, &gt, &cfg);
         assert!(why.is_none());
         assert!(m.unwrap().nef.unwrap().fscore > 0.99);
+        // The points are scored too (without a wireframe graph); half the
+        // line's points score half the recall.
+        let pm = pm.unwrap();
+        assert!(pm.nef.unwrap().fscore > 0.99 && pm.topology.is_none());
+        let (_, half, _) = evaluate(&curves, &along[..500], &gt, &cfg);
+        let r = half.unwrap().nef.unwrap().recall;
+        assert!((r - 0.5).abs() < 0.05, "{r}");
+        // No points, no points' scores.
+        assert!(evaluate(&curves, &[], &gt, &cfg).1.is_none());
     }
 
     #[test]

@@ -66,7 +66,7 @@ fn curve_distances<'a>(
 
 /// Mean distance from the points `idx` of `targets` to a curve given by
 /// dense samples (0 for no points).
-fn mean_sample_distance(samples: &[P3], targets: &[P3], idx: &[u32]) -> f64 {
+pub(crate) fn mean_sample_distance(samples: &[P3], targets: &[P3], idx: &[u32]) -> f64 {
     if idx.is_empty() || samples.is_empty() {
         return 0.0;
     }
@@ -135,7 +135,7 @@ fn fits_all_along(arc: &[P3], cubic: &[P3], targets: &[P3], idx: &[u32]) -> bool
 /// distance is at most `tol` (spacings) more, or when the Bayesian
 /// information criterion prefers it, `n ln(rss_simple / rss_rich) <=
 /// saved ln n` for `n >= 8` points and `saved` fewer free coordinates.
-fn prefer_simpler(
+pub(crate) fn prefer_simpler(
     simple: &[P3],
     rich: &[P3],
     targets: &[P3],
@@ -523,7 +523,7 @@ fn apply_merge(
 }
 
 /// For each curve, whether its start and its end are in a junction.
-fn joined_ends(n: usize, junctions: &[Option<JunctionOut>]) -> Vec<[bool; 2]> {
+pub(crate) fn joined_ends(n: usize, junctions: &[Option<JunctionOut>]) -> Vec<[bool; 2]> {
     let mut joined = vec![[false; 2]; n];
     for j in junctions.iter().flatten() {
         for &(c, e) in &j.ends {

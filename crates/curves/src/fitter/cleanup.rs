@@ -9,7 +9,7 @@ use super::geom::{
 };
 use super::index::{KdIndex, P3, dist2, dot, sub};
 use super::optim::{Adam, Bundle, ChamferSpec, Layout, Targets, Work, chamfer_gradient};
-use super::{CleanupConfig, SampleCount, Stage2Config, arcs};
+use super::{CleanupConfig, SampleCount, Stage2Config, arcs, lines};
 
 /// A fitted curve in the normalised frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -24,7 +24,7 @@ pub(crate) enum Piece {
 
 impl Piece {
     /// Dense samples (about two per spacing).
-    fn dense(&self) -> Vec<P3> {
+    pub(crate) fn dense(&self) -> Vec<P3> {
         match self {
             Piece::Line(l) => dense(l),
             Piece::Arc(a) => arcs::dense_arc(a, false),
@@ -119,7 +119,7 @@ impl UnionFind {
 }
 
 /// Dense samples (about two per spacing) of a curve.
-fn dense(c: &[P3]) -> Vec<P3> {
+pub(crate) fn dense(c: &[P3]) -> Vec<P3> {
     let n = ((approx_length(c, 32) * 2.0).ceil() as usize + 1).clamp(8, 4096);
     sample(c, n).collect()
 }
@@ -260,6 +260,13 @@ pub(crate) fn run(
     curves = kept;
     // 4. Junctions, 5. smooth merges.
     let mut graph = Graph::build(curves, cfg.junction_radius, cfg.join_reach);
+    if cfg.supported_reach > cfg.join_reach {
+        graph.join_free_ends(
+            cfg.junction_radius,
+            cfg.supported_reach,
+            Some(&KdIndex::new(targets)),
+        );
+    }
     if let Some(tol) = cfg.merge_tolerance {
         graph.merge_smooth(targets, cfg.support_radius, tol, cfg.smooth_angle);
     }
@@ -273,7 +280,8 @@ pub(crate) fn run(
         cfg.support_radius,
         cfg.line_tolerance,
         cfg.arc_tolerance,
-        cfg.join_reach,
+        cfg.merge_tolerance,
+        [cfg.join_reach, cfg.supported_reach.max(cfg.join_reach)],
     )
 }
 
@@ -397,6 +405,36 @@ fn split_corners(c: &[P3; 4], angle: f64, window: f64, min_len: f64, depth: u32)
     }
 }
 
+/// Whether the points run along the segment from `p` to `q`: every probe
+/// (half a spacing apart) has a point within [`SUPPORT_RADIUS`], except in
+/// empty stretches of at most [`SUPPORT_GAP`] spacings.
+pub(crate) fn supported(tree: &KdIndex, p: &P3, q: &P3) -> bool {
+    let len = dist2(p, q).sqrt();
+    let n = (len / 0.5).ceil().max(1.0) as usize;
+    let mut empty = 0.0;
+    for k in 0..=n {
+        let x = super::geom::lerp(p, q, k as f64 / n as f64);
+        if tree
+            .nearest(&x)
+            .is_some_and(|(_, d2)| d2 <= SUPPORT_RADIUS * SUPPORT_RADIUS)
+        {
+            empty = 0.0;
+        } else {
+            empty += len / n as f64;
+            if empty > SUPPORT_GAP {
+                return false;
+            }
+        }
+    }
+    true
+}
+
+/// See [`supported`] (spacings).
+const SUPPORT_RADIUS: f64 = 2.0;
+const SUPPORT_GAP: f64 = 3.0;
+/// How far a far target may lie off an end's tangent line (spacings).
+const ON_LINE: f64 = 1.5;
+
 /// What a free end joins: an existing junction or another free end.
 enum JoinTarget {
     Junction(usize),
@@ -483,14 +521,31 @@ impl Graph {
                 ends: list,
             }));
         }
-        g.join_free_ends(radius, reach);
+        g.join_free_ends(radius, reach, None);
         g
     }
 
     /// A free end that stops short of another end or a junction lying ahead
     /// of it (within `reach`) joins it: curves fitted to the same points
     /// leave gaps of a few spacings at corners, where the points are shared.
-    fn join_free_ends(&mut self, radius: f64, reach: f64) {
+    /// With `support`, only where the points run all the way from the end to
+    /// the target (see [`supported`]).
+    fn join_free_ends(&mut self, radius: f64, reach: f64, support: Option<&KdIndex>) {
+        // Far targets: the points run there, or the end's tangent line
+        // passes within a spacing and a half of it (a corner the points
+        // miss, where the edges' lines still meet).
+        let ok = |g: &Self, c: usize, e: bool, q: &P3| {
+            support.is_none_or(|t| {
+                let Some(cv) = &g.curves[c] else { return false };
+                let p = end_point(cv, e);
+                supported(t, &p, q)
+                    || outward(cv, e).is_some_and(|u| {
+                        let v = sub(q, &p);
+                        let along = dot(&v, &u);
+                        along > 0.0 && dot(&v, &v) - along * along <= ON_LINE * ON_LINE
+                    })
+            })
+        };
         for c in 0..self.curves.len() {
             for e in [false, true] {
                 if self.at[c][usize::from(e)].is_some() {
@@ -507,6 +562,7 @@ impl Graph {
                         && !j.ends.iter().any(|x| x.0 == c)
                         && self.reaches(c, e, &j.position)
                         && best.as_ref().is_none_or(|b| d < b.0)
+                        && ok(self, c, e, &j.position)
                     {
                         best = Some((d, JoinTarget::Junction(ji)));
                     }
@@ -525,6 +581,13 @@ impl Graph {
                         if d <= reach * reach
                             && self.reaches(c, e, &q)
                             && best.as_ref().is_none_or(|b| d < b.0)
+                            && (support.is_none() || {
+                                // Both ends run along the points to where
+                                // their lines meet (a corner's diagonal
+                                // has no points).
+                                let m = self.meeting_point(&[(c, e), (c2, e2)], reach);
+                                ok(self, c, e, &m) && ok(self, c2, e2, &m)
+                            })
                         {
                             best = Some((d, JoinTarget::End(c2, e2)));
                         }
@@ -552,6 +615,46 @@ impl Graph {
                     ends: list,
                 });
             }
+        }
+        self.merge_close_junctions(radius);
+    }
+
+    /// Junctions closer than `radius` become one (joins can make two at one
+    /// corner), unless a curve would then have both ends there.
+    fn merge_close_junctions(&mut self, radius: f64) {
+        loop {
+            let mut pair = None;
+            'search: for a in 0..self.junctions.len() {
+                let Some(ja) = &self.junctions[a] else {
+                    continue;
+                };
+                for b in a + 1..self.junctions.len() {
+                    let Some(jb) = &self.junctions[b] else {
+                        continue;
+                    };
+                    if dist2(&ja.position, &jb.position) <= radius * radius
+                        && !ja.ends.iter().any(|x| jb.ends.iter().any(|y| y.0 == x.0))
+                    {
+                        pair = Some((a, b));
+                        break 'search;
+                    }
+                }
+            }
+            let Some((a, b)) = pair else { return };
+            let (Some(ja), Some(jb)) = (self.junctions[a].take(), self.junctions[b].take()) else {
+                return;
+            };
+            let mut list = ja.ends;
+            list.extend(jb.ends);
+            let pos = self.meeting_point(&list, radius);
+            for &(c, e) in &list {
+                self.at[c][usize::from(e)] = Some(a);
+                self.snap(c, e, pos);
+            }
+            self.junctions[a] = Some(JunctionOut {
+                position: pos,
+                ends: list,
+            });
         }
     }
 
@@ -851,7 +954,8 @@ impl Graph {
         radius: f64,
         line_tol: Option<f64>,
         arc_tol: Option<f64>,
-        reach: f64,
+        merge_tol: Option<f64>,
+        [reach, far_reach]: [f64; 2],
     ) -> Cleaned {
         let mut owned = if line_tol.is_some() || arc_tol.is_some() {
             self.assign(targets, radius)
@@ -869,6 +973,19 @@ impl Graph {
             })
             .collect();
         let mut junctions = self.junctions;
+        if let (Some(_), Some(tol)) = (line_tol, merge_tol) {
+            lines::drop_loops(&mut pieces, &mut junctions, &mut owned, LOOP_NEAR);
+            lines::drop_bridges(
+                &mut pieces,
+                &mut junctions,
+                &mut owned,
+                targets,
+                tol,
+                far_reach,
+            );
+            lines::merge_lines(&mut pieces, &mut junctions, &mut owned, targets, tol, reach);
+            lines::join_line_ends(&mut pieces, &mut junctions, reach, far_reach);
+        }
         if let Some(tol) = arc_tol {
             arcs::merge_arcs(&mut pieces, &mut junctions, &mut owned, targets, tol, reach);
         }
@@ -933,13 +1050,29 @@ fn choose_piece(
     if let Some(tol) = arc_tol
         && let Some(a) = arcs::arc_for_cubic(c, free, &samples, targets, owned, tol)
     {
-        if line_tol.is_some() && within_a_spacing(&arcs::dense_arc(&a, false)) {
+        // An arc too flat to be one (a few degrees, a bow the points'
+        // own bias explains) is a line.
+        let flat = || {
+            arcs::frame(&a, false).is_some_and(|f| f.sweep < MIN_ARC_SWEEP.to_radians())
+                && arcs::dense_arc(&a, false)
+                    .iter()
+                    .all(|p| seg_dist2(p, &c[0], &c[3]) <= 4.0)
+        };
+        if line_tol.is_some() && (within_a_spacing(&arcs::dense_arc(&a, false)) || flat()) {
             return Piece::Line([c[0], c[3]]);
         }
         return Piece::Arc(a);
     }
     Piece::Cubic(*c)
 }
+
+/// A fold (a curve from a junction back to it) within this many spacings
+/// of other curves all along goes.
+const LOOP_NEAR: f64 = 2.0;
+
+/// Arcs sweeping less than this (degrees) and bowing less than two spacings
+/// from their chord are lines.
+const MIN_ARC_SWEEP: f64 = 5.0;
 
 /// Largest distance (spacings) a merged curve may stray from the two it
 /// replaces, whatever the points say.
@@ -1048,12 +1181,97 @@ mod tests {
                 [[f, 0.0, 0.0], [0.0, f, 0.0], [0.0, 0.0, f]]
             })
             .collect();
-        let out = g.finish(&pts, 3.0, Some(0.05), Some(0.05), 8.0);
+        let out = g.finish(&pts, 3.0, Some(0.05), Some(0.05), Some(0.1), [8.0, 32.0]);
         assert_eq!(out.junctions.len(), 1);
         let j = &out.junctions[0];
         assert_eq!(j.ends.len(), 3);
         assert!(norm(&j.position) < 0.1, "{:?}", j.position);
         assert!(out.curves.iter().all(|c| matches!(c, Piece::Line(_))));
         assert_eq!(out.closed_chains(), 0);
+    }
+
+    fn straight(a: P3, b: P3) -> [P3; 4] {
+        let d = sub(&b, &a);
+        [
+            a,
+            add(&a, &scale(&d, 1.0 / 3.0)),
+            add(&a, &scale(&d, 2.0 / 3.0)),
+            b,
+        ]
+    }
+
+    #[test]
+    fn support_needs_points_all_along() {
+        let pts: Vec<P3> = (0..=40).map(|i| [i as f64 * 0.5, 0.0, 0.0]).collect();
+        let tree = KdIndex::new(&pts);
+        assert!(supported(&tree, &[0.0, 0.0, 0.0], &[20.0, 0.0, 0.0]));
+        // Off to the side by more than the support radius.
+        assert!(!supported(&tree, &[0.0, 3.0, 0.0], &[20.0, 3.0, 0.0]));
+        // A hole of 8 spacings.
+        let holed: Vec<P3> = pts
+            .iter()
+            .copied()
+            .filter(|p| !(6.0..14.0).contains(&p[0]))
+            .collect();
+        assert!(!supported(
+            &KdIndex::new(&holed),
+            &[0.0, 0.0, 0.0],
+            &[20.0, 0.0, 0.0]
+        ));
+    }
+
+    #[test]
+    fn far_ends_join_only_where_the_points_or_their_lines_lead() {
+        // An edge along x stops 20 spacings short of a corner at the origin
+        // where two other edges meet; the points run all the way.
+        let pts: Vec<P3> = (0..=120)
+            .flat_map(|i| {
+                let f = i as f64 * 0.5;
+                [[f, 0.0, 0.0], [0.0, f, 0.0], [0.0, 0.0, f]]
+            })
+            .collect();
+        let curves = vec![
+            straight([20.0, 0.0, 0.0], [60.0, 0.0, 0.0]),
+            straight([0.0, 1.0, 0.0], [0.0, 60.0, 0.0]),
+            straight([0.0, 0.0, 1.0], [0.0, 0.0, 60.0]),
+        ];
+        let mut g = Graph::build(curves.clone(), 4.0, 8.0);
+        assert_eq!(g.at[0], [None, None], "beyond the plain reach");
+        g.join_free_ends(4.0, 32.0, Some(&KdIndex::new(&pts)));
+        let ji = g.at[0][0].expect("joined");
+        let j = g.junctions[ji].as_ref().unwrap();
+        assert_eq!(j.ends.len(), 3);
+        assert!(norm(&j.position) < 0.5, "{:?}", j.position);
+        // Without the points along the gap, and with the edge's line passing
+        // 5 spacings beside the corner, it stays free.
+        let pts: Vec<P3> = pts
+            .into_iter()
+            .filter(|p| !(p[0] > 1.0 && p[0] < 20.0))
+            .collect();
+        let mut curves = curves;
+        curves[0] = straight([20.0, 5.0, 0.0], [60.0, 5.0, 0.0]);
+        let mut g = Graph::build(curves, 4.0, 8.0);
+        g.join_free_ends(4.0, 32.0, Some(&KdIndex::new(&pts)));
+        assert_eq!(g.at[0], [None, None]);
+    }
+
+    #[test]
+    fn close_junctions_become_one() {
+        // Four edges of a pyramid's apex, joined in two pairs 2 spacings apart.
+        let curves = vec![
+            straight([30.0, 0.0, -30.0], [0.0, 0.0, 0.0]),
+            straight([-30.0, 0.0, -30.0], [0.0, 0.0, 0.0]),
+            straight([0.0, 30.0, -30.0], [0.0, 2.0, 0.0]),
+            straight([0.0, -30.0, -30.0], [0.0, 2.0, 0.0]),
+        ];
+        let mut g = Graph::build(curves, 1.0, 0.0);
+        assert_eq!(g.junctions.iter().flatten().count(), 2);
+        g.merge_close_junctions(4.0);
+        let live: Vec<&JunctionOut> = g.junctions.iter().flatten().collect();
+        assert_eq!(live.len(), 1);
+        assert_eq!(live[0].ends.len(), 4);
+        for c in 0..4 {
+            assert_eq!(g.at[c][1], g.at[0][1]);
+        }
     }
 }

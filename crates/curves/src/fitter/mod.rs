@@ -47,6 +47,7 @@ mod arcs;
 mod cleanup;
 mod geom;
 mod index;
+mod lines;
 mod optim;
 mod stage1;
 mod stage2;
@@ -275,6 +276,10 @@ pub struct CleanupConfig {
     /// A free end also joins the nearest junction or curve end lying ahead
     /// of it (within 60 degrees of its direction) up to this far (spacings).
     pub join_reach: f64,
+    /// Beyond `join_reach`, a free end joins what lies ahead of it up to this
+    /// far (spacings) where the points run all the way there.
+    #[serde(default = "default_supported_reach")]
+    pub supported_reach: f64,
     /// Merge two curves meeting smoothly in a two-curve junction into one
     /// cubic if that raises the mean distance of the points they explain by
     /// at most this much (spacings); `None` never merges.
@@ -339,6 +344,11 @@ impl Default for FitConfig {
     }
 }
 
+/// The supported reach of [`CleanupConfig::default`] (spacings).
+fn default_supported_reach() -> f64 {
+    32.0
+}
+
 /// The arc tolerance of [`CleanupConfig::default`] (spacings).
 fn default_arc_tolerance() -> Option<f64> {
     Some(0.05)
@@ -358,6 +368,7 @@ impl Default for CleanupConfig {
             corner_window: 12.0,
             junction_radius: 4.0,
             join_reach: 8.0,
+            supported_reach: default_supported_reach(),
             merge_tolerance: Some(0.1),
             smooth_angle: 35.0,
             line_tolerance: Some(0.05),
@@ -507,6 +518,7 @@ impl FitConfig {
             pos("cleanup.corner_window", c.corner_window)?;
             nonneg("cleanup.junction_radius", c.junction_radius)?;
             nonneg("cleanup.join_reach", c.join_reach)?;
+            nonneg("cleanup.supported_reach", c.supported_reach)?;
             nonneg("cleanup.smooth_angle", c.smooth_angle)?;
             pos("cleanup.refine_lr", c.refine_lr)?;
             nonneg("cleanup.refine_noise", c.refine_noise)?;
