@@ -15,7 +15,7 @@ use nef_field::{AnyField, FieldKind};
 use nef_geometry::Point3;
 use nef_io::StagedDir;
 use nef_points::{ExtractConfig, ExtractStats, Extraction};
-use nef_render::{SilhouetteFilter, TrainConfig, TrainSummary};
+use nef_render::{ConsistencyReport, SilhouetteFilter, TrainConfig, TrainSummary, ViewConsistency};
 use serde::{Deserialize, Serialize};
 
 pub use preview::{draw_curves_on_white, draw_curves_over_photo, draw_curves_over_view};
@@ -114,6 +114,11 @@ pub struct ReconstructConfig {
     pub train: TrainConfig,
     /// Point extraction.
     pub extract: ExtractConfig,
+    /// Before training, clears the targets of outline edge pixels that are edges in few of
+    /// the views that see their point (silhouettes of curved faces; needs object masks);
+    /// `None` trains on the edge maps as they are.
+    #[serde(default)]
+    pub view_consistency: Option<ViewConsistency>,
     /// Drops extracted points that look like silhouettes of curved faces; `None` keeps all.
     pub silhouette_filter: Option<SilhouetteFilter>,
     /// Curve fitting (with the default fitter; [`reconstruct_with`] takes any other).
@@ -149,6 +154,7 @@ impl Default for ReconstructConfig {
             field: FieldKind::Voxel,
             train: TrainConfig::voxel(),
             extract: ExtractConfig::default(),
+            view_consistency: Some(ViewConsistency::default()),
             silhouette_filter: Some(SilhouetteFilter::default()),
             fit: FitConfig::default(),
             gt_dir: None,
@@ -267,6 +273,10 @@ pub struct ReconstructReport {
     pub edge_maps: EdgeOrigin,
     /// The views left out, each with the reason (a file that cannot be read, a bad pose).
     pub skipped_views: Vec<SkippedView>,
+    /// What the view-consistency test cleared before training (`None`: not run, or no
+    /// masks).
+    #[serde(default)]
+    pub view_consistency: Option<ConsistencyReport>,
     /// For a capture in its own frame: its region of interest and the map into the
     /// training frame (`null` when the scene's frame is the training frame).
     #[serde(default)]
@@ -333,7 +343,7 @@ pub fn reconstruct_with(
         progress,
         seconds: StageSeconds::default(),
     };
-    let scene = run.stage(
+    let (scene, consistency) = run.stage(
         Stage::Load,
         format!("loading {}", scene_dir.display()),
         |_| load(scene_dir, cfg),
@@ -381,6 +391,7 @@ pub fn reconstruct_with(
         settings: cfg.clone(),
         edge_maps: scene.edge_origin,
         skipped_views: scene.skipped.clone(),
+        view_consistency: consistency,
         capture: scene.capture,
         resumed,
         seconds,
@@ -446,22 +457,38 @@ impl Stages<'_> {
     }
 }
 
-/// Load: the views at the training resolution (with masks when the silhouette filter uses
-/// them).
-fn load(scene_dir: &Path, cfg: &ReconstructConfig) -> Result<Scene, PipelineError> {
-    let scene = nef_data::load_scene(
+/// Load: the views at the training resolution (with masks when the view-consistency test or
+/// the silhouette filter uses them), then the view-consistency test.
+fn load(
+    scene_dir: &Path,
+    cfg: &ReconstructConfig,
+) -> Result<(Scene, Option<ConsistencyReport>), PipelineError> {
+    let mut scene = nef_data::load_scene(
         scene_dir,
         &LoadOptions {
             resolution: cfg.resolution,
             edges: cfg.edges,
-            load_alpha: cfg.silhouette_filter.is_some_and(|f| f.uses_masks()),
+            load_alpha: cfg.view_consistency.is_some()
+                || cfg.silhouette_filter.is_some_and(|f| f.uses_masks()),
             strict: cfg.strict,
             bbox: cfg.bbox,
             ..LoadOptions::default()
         },
     )?;
     scene.require_views(MIN_VIEWS)?;
-    Ok(scene)
+    let report = cfg.view_consistency.and_then(|c| c.apply(&mut scene));
+    if let Some(r) = &report {
+        tracing::info!(
+            tested = r.tested,
+            cleared = r.cleared,
+            hull_cells = r.hull_cells,
+            fractions = ?r.fractions,
+            "view consistency: cleared {} of {} outline edge pixels",
+            r.cleared,
+            r.tested
+        );
+    }
+    Ok((scene, report))
 }
 
 /// Train: the field of `cfg.field` over the scene box; writes `train.json` (and `field.nef`

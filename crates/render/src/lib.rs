@@ -2,6 +2,7 @@
 #![warn(missing_docs)]
 
 mod config;
+mod consistency;
 mod error;
 mod march;
 pub mod model;
@@ -18,6 +19,7 @@ pub use config::{
     DEFAULT_STATE_EVERY_SECONDS, LossRecord, LrSchedule, Progress, SamplerConfig, TrainConfig,
     TrainReport, TrainSummary, checkpoint_meta,
 };
+pub use consistency::{ConsistencyReport, ViewConsistency};
 pub use error::RenderError;
 pub use rays::{RayPool, TrainRay, segment_of};
 pub use sampler::{

@@ -14,7 +14,8 @@ use nef_geometry::Point3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::sampler::{BackProjection, dilate_above, dilated_masks, for_each_seeing_view};
+use crate::consistency::outline_band;
+use crate::sampler::{BackProjection, dilated_masks, for_each_seeing_view};
 
 /// The silhouette filter's settings; [`SilhouetteFilter::apply`] runs it.
 ///
@@ -90,14 +91,6 @@ impl SilhouetteFilter {
             min_view_fraction: 0.0,
         }
     }
-}
-
-/// Pixels within `radius` of the outline of a mask (alpha above 0.5 inside).
-fn outline_band(alpha: &[f32], w: u32, h: u32, radius: u32) -> Vec<bool> {
-    let inside = dilate_above(alpha, w, h, 0.5, radius);
-    let inverted: Vec<f32> = alpha.iter().map(|&a| 1.0 - a).collect();
-    let outside = dilate_above(&inverted, w, h, 0.5, radius);
-    inside.iter().zip(&outside).map(|(&a, &b)| a && b).collect()
 }
 
 /// What the edge maps say of one point, over the views that see it.
