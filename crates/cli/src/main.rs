@@ -121,6 +121,23 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_view_consistency_test_is_on_unless_turned_off() {
+        let cfg = |extra: &[&str]| {
+            let mut args = vec!["nef", "reconstruct", "--scene", "s", "-o", "o"];
+            args.extend(extra);
+            let Command::Reconstruct(a) = Cli::try_parse_from(args).unwrap().command else {
+                panic!("not reconstruct");
+            };
+            reconstruct::config(&a).unwrap()
+        };
+        assert_eq!(
+            cfg(&[]).view_consistency,
+            Some(nef_render::ViewConsistency::default())
+        );
+        assert_eq!(cfg(&["--no-view-consistency"]).view_consistency, None);
+    }
+
+    #[test]
     fn each_cause_is_said_once() {
         // Like nef-data's decode error: its message holds its source's.
         #[derive(Debug)]

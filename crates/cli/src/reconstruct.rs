@@ -30,6 +30,10 @@ pub struct ReconstructArgs {
     /// Print report.json on stdout instead of a summary.
     #[arg(long)]
     pub json: bool,
+    /// Train on the edge maps as they are: skip the view-consistency test that clears the
+    /// silhouettes of curved faces from renders with masks.
+    #[arg(long)]
+    pub no_view_consistency: bool,
     /// Frame of the curves and points of a capture in its own frame (COLMAP, projection
     /// matrices): the
     /// capture's (default) or the normalised one the field was trained in.
@@ -46,7 +50,7 @@ pub enum FrameArg {
     Normalized,
 }
 
-fn config(args: &ReconstructArgs) -> Result<ReconstructConfig> {
+pub(crate) fn config(args: &ReconstructArgs) -> Result<ReconstructConfig> {
     args.run.validate()?;
     Ok(ReconstructConfig {
         resolution: Some(args.run.scene.resolution),
@@ -55,6 +59,7 @@ fn config(args: &ReconstructArgs) -> Result<ReconstructConfig> {
         train: args.run.train_config(),
         gt_dir: args.gt.clone(),
         evaluate: !args.no_eval,
+        view_consistency: (!args.no_view_consistency).then(nef_render::ViewConsistency::default),
         keep_field: args.keep_field,
         strict: args.run.scene.strict,
         resume: args.run.resume,
@@ -241,6 +246,10 @@ pub struct DemoArgs {
     /// Print report.json on stdout instead of a summary.
     #[arg(long)]
     pub json: bool,
+    /// Train on the edge maps as they are: skip the view-consistency test that clears the
+    /// silhouettes of curved faces from renders with masks.
+    #[arg(long)]
+    pub no_view_consistency: bool,
 }
 
 pub fn run_demo(args: &DemoArgs, quiet: bool) -> Result<()> {

@@ -55,8 +55,14 @@ fn default_reconstruction_beats_the_original_curves() {
     let (report, nef, strict) = run_defaults("renders", &dir);
     // The renders have a transparent background: the maps are ours, not PiDiNet's.
     assert_eq!(report.edge_maps, EdgeOrigin::Detected);
-    // Measured in release with seed 0: CD 0.007492, F 0.9980, acc 1.058, comp 2.617,
-    // F 97.03 / 99.46.
+    // Their masks give the view-consistency test (seed 0: 10309 outline pixels tested, 4333
+    // cleared).
+    let vc = report.view_consistency.expect("the renders have masks");
+    assert_eq!(vc.masked_views, 50);
+    assert!(vc.cleared > 0 && vc.cleared < vc.tested, "{vc:?}");
+    // Measured in release with seed 0 before the view-consistency test: CD 0.007492, F 0.9980,
+    // acc 1.058, comp 2.617, F 97.03 / 99.46; with it (2026-12-22) CD 0.0080, F 0.999, acc
+    // 1.47, comp 2.80, F@0.005 95.4.
     assert_beats_the_original(&nef, &strict);
     assert!(nef.fscore >= 0.9961, "F {}", nef.fscore);
 }
@@ -77,6 +83,8 @@ fn the_nut_from_photographs_beats_the_original_curves() {
         .capture
         .expect("a COLMAP capture has a capture frame");
     assert_eq!(frame.roi_source, nef_data::RoiSource::EdgeHull);
+    // Opaque photographs have no masks: no view-consistency test.
+    assert!(report.view_consistency.is_none());
     // Measured in release with seed 0: CD 0.00912, F 0.9870, acc 1.668, comp 3.736,
     // F 88.88 / 96.28.
     assert_beats_the_original(&nef, &strict);
