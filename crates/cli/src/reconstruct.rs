@@ -246,10 +246,6 @@ pub struct DemoArgs {
     /// Print report.json on stdout instead of a summary.
     #[arg(long)]
     pub json: bool,
-    /// Train on the edge maps as they are: skip the view-consistency test that clears the
-    /// silhouettes of curved faces from renders with masks.
-    #[arg(long)]
-    pub no_view_consistency: bool,
 }
 
 pub fn run_demo(args: &DemoArgs, quiet: bool) -> Result<()> {

@@ -59,8 +59,8 @@ pub struct ConsistencyReport {
     pub hull_cells: usize,
     /// Outline edge pixels whose ray met the hull and whose point enough views see.
     pub tested: usize,
-    /// Outline edge pixels whose target went to 0 (the tested ones, and those next to them
-    /// whose ray missed the hull of the other views).
+    /// Outline edge pixels whose target went to 0 (tested ones, and those just outside their
+    /// view's mask whose tested neighbours mostly failed).
     pub cleared: usize,
     /// The tested pixels by the share of seeing views that show their point as an edge, in
     /// tenths (`[0, 0.1)`, ..., `[0.9, 1]`).
@@ -77,7 +77,7 @@ struct Hull {
 }
 
 impl Hull {
-    fn carve(scene: &Scene, resolution: usize, outside_dist: &[Option<Vec<u16>>]) -> Self {
+    fn carve(scene: &Scene, resolution: usize, mask_dist: &[Option<&[u16]>]) -> Self {
         let b = &scene.bounds;
         let ext = b.max - b.min;
         let cell = ext.max() / resolution.max(1) as f64;
@@ -94,21 +94,11 @@ impl Hull {
                     let (i, j) = (idx % dims[0], idx / dims[0]);
                     let c =
                         min + Vector3::new(i as f64 + 0.5, j as f64 + 0.5, k as f64 + 0.5) * cell;
-                    *cell_in = scene.views.iter().zip(outside_dist).all(|(v, d)| {
-                        let Some(d) = d else { return true };
-                        let Some(uv) = v.camera.project(&c) else {
+                    *cell_in = scene.views.iter().zip(mask_dist).all(|(v, d)| {
+                        let (Some(d), Some(pixel)) = (d, pixel_of(v, &c)) else {
                             return true;
                         };
-                        let (w, h) = (v.edge.width, v.edge.height);
-                        if !(uv.x >= 0.0
-                            && uv.y >= 0.0
-                            && uv.x < f64::from(w)
-                            && uv.y < f64::from(h))
-                        {
-                            return true;
-                        }
-                        let r = projected_px(v, &c, 0.87 * cell);
-                        f64::from(d[uv.y as usize * w as usize + uv.x as usize]) <= r
+                        f64::from(d[pixel]) <= projected_px(v, &c, 0.87 * cell)
                     });
                 }
             });
@@ -192,17 +182,21 @@ impl Hull {
 /// Whether `p` is inside every masked view's mask that it projects into (the exact visual
 /// hull, without the grid's cells).
 fn inside_masks(scene: &Scene, p: &Point3<f64>) -> bool {
-    scene.views.iter().all(|v| {
-        let Some(a) = &v.alpha else { return true };
-        let Some(uv) = v.camera.project(p) else {
-            return true;
-        };
-        if !(uv.x >= 0.0 && uv.y >= 0.0 && uv.x < f64::from(a.width) && uv.y < f64::from(a.height))
-        {
-            return true;
-        }
-        a.data[uv.y as usize * a.width as usize + uv.x as usize] > 0.5
-    })
+    scene
+        .views
+        .iter()
+        .all(|v| match (&v.alpha, pixel_of(v, p)) {
+            (Some(a), Some(pixel)) => a.data.get(pixel).is_none_or(|&x| x > 0.5),
+            _ => true,
+        })
+}
+
+/// The row-major pixel `p` projects to in `view` (whose maps are the camera's size), if it
+/// is in front of the camera and inside the image.
+fn pixel_of(view: &nef_data::View, p: &Point3<f64>) -> Option<usize> {
+    let k = &view.camera.intrinsics;
+    let uv = view.camera.project(p).filter(|uv| k.contains(*uv))?;
+    Some(uv.y as usize * k.width as usize + uv.x as usize)
 }
 
 /// The point where the ray enters the exact hull, searched from two cells before to two
@@ -287,12 +281,11 @@ fn distance_to(mask: &[bool], w: usize, h: usize) -> Vec<u16> {
 /// edge pixel (the test) and its candidates (edge pixels in the outline band).
 type ViewPrep = (Option<Vec<u16>>, Vec<u16>, Vec<usize>);
 
-/// A tested point: how many views see it, in how many it is an edge, and the edge share
-/// weighted by how squarely each view looks at it.
+/// A tested point: how many views see it, and the share of them in which it is an edge,
+/// weighted by how squarely each looks at it.
 #[derive(Debug, Clone, Copy, Default)]
 struct Seen {
     views: usize,
-    edges: usize,
     weighted: f64,
 }
 
@@ -329,7 +322,7 @@ impl ViewConsistency {
                 (Some(distance_to(&inside, w, h)), edge_dist, cands)
             })
             .collect();
-        let mask_dist: Vec<Option<Vec<u16>>> = prep.iter().map(|p| p.0.clone()).collect();
+        let mask_dist: Vec<Option<&[u16]>> = prep.iter().map(|p| p.0.as_deref()).collect();
         let hull = Hull::carve(scene, self.hull_resolution, &mask_dist);
         let mut report = ConsistencyReport {
             masked_views: masked,
@@ -351,9 +344,7 @@ impl ViewConsistency {
                     .iter()
                     .filter(|&&pixel| alpha.data[pixel] > 0.5)
                     .filter_map(|&pixel| {
-                        let ray = v
-                            .camera
-                            .ray_at((pixel % w) as f64 + 0.5, (pixel / w) as f64 + 0.5);
+                        let ray = v.camera.ray((pixel % w) as u32, (pixel / w) as u32);
                         let (t0, t1) = scene.bounds.intersect(&ray)?;
                         let (t, cell) = hull.first_hit(&ray.origin, &ray.dir, t0, t1)?;
                         let p = refine_hit(scene, &ray, t, hull.cell)?;
@@ -373,21 +364,15 @@ impl ViewConsistency {
                 let mut s = Seen::default();
                 let mut looks: Vec<(Vector3<f64>, bool)> = Vec::new();
                 for (v, (_, edge_dist, _)) in scene.views.iter().zip(&prep) {
-                    let Some(uv) = v.camera.project(p) else {
+                    let Some(pixel) = pixel_of(v, p) else {
                         continue;
                     };
-                    let (w, h) = (v.edge.width, v.edge.height);
-                    if !(uv.x >= 0.0 && uv.y >= 0.0 && uv.x < f64::from(w) && uv.y < f64::from(h)) {
-                        continue;
-                    }
                     if !hull.clear_path(scene, p, &v.camera.pose.center()) {
                         continue;
                     }
                     s.views += 1;
                     let r = self.tolerance_px + projected_px(v, p, 0.5 * hull.cell);
-                    let d = edge_dist[uv.y as usize * w as usize + uv.x as usize];
-                    let on_edge = f64::from(d) <= r;
-                    s.edges += usize::from(on_edge);
+                    let on_edge = f64::from(edge_dist[pixel]) <= r;
                     looks.push(((v.camera.pose.center() - p).normalize(), on_edge));
                 }
                 s.weighted = square_share(&looks);
