@@ -59,7 +59,8 @@ impl Default for PhotoEdgeDetector {
     }
 }
 
-/// Soft edge map in `[0, 1]` of a photograph (composited on black where it has alpha): the edge pixels of
+/// Soft edge map in `[0, 1]` of a photograph (composited on black where it has alpha, its
+/// noise measured where it is opaque): the edge pixels of
 /// [`PhotoEdgeDetector`], one pixel wide, blurred by `[1 2 1]` and scaled by the gain.
 ///
 /// ```
@@ -124,6 +125,10 @@ pub fn photo_edge_pixels(img: &RgbImage, det: &PhotoEdgeDetector) -> Vec<bool> {
     edge_field(img, det).map_or_else(|| vec![false; n], |(e, _, _)| e)
 }
 
+/// Fewest opaque pixels the noise of a masked photograph is measured on; with fewer, the
+/// whole image is used.
+const MIN_NOISE_PIXELS: usize = 64;
+
 /// The edge pixels, and per pixel the best scale's SNR and unit gradient; `None` for
 /// images under 3x3.
 #[allow(clippy::type_complexity)]
@@ -140,13 +145,22 @@ fn edge_field(
     let planes: Vec<Vec<f32>> = (0..3)
         .map(|c| img.data.iter().map(|p| p[c] * p[3]).collect())
         .collect();
+    // The noise is measured where the object is: on a masked photograph the black around
+    // it would put the median gradient at zero and let the noise through as edges.
+    let inside: Vec<usize> = (0..w * h).filter(|&k| img.data[k][3] >= 0.5).collect();
+    let masked = inside.len() < w * h && inside.len() >= MIN_NOISE_PIXELS;
     // Per pixel: the best scale's SNR and its gradient direction.
     let mut snr = vec![0.0f32; w * h];
     let mut dir = vec![(0.0f32, 0.0f32); w * h];
     let mut sigma = det.sigma.max(0.3);
     for _ in 0..det.octaves.max(1) {
         let (mag, grad) = scale_gradient(&planes, w, h, sigma);
-        let noise = median(&mag).max(det.noise_floor).max(1e-6);
+        let level = if masked {
+            median(&inside.iter().map(|&k| mag[k]).collect::<Vec<_>>())
+        } else {
+            median(&mag)
+        };
+        let noise = level.max(det.noise_floor).max(1e-6);
         for (k, (&m, &g)) in mag.iter().zip(&grad).enumerate() {
             let s = m / noise;
             if s > snr[k] {
@@ -410,6 +424,31 @@ mod tests {
                 }
             }
             // The circumference is 75 pixels; one pixel wide, nothing in the noise.
+            assert!((60..=110).contains(&on), "seed {seed}: {on} outline pixels");
+            assert!(off <= 2, "seed {seed}: {off} pixels off the outline");
+        }
+    }
+
+    #[test]
+    fn a_masked_noisy_disc_gives_its_outline_and_not_its_noise() {
+        // The disc of the test above, masked: outside it the photograph is transparent (so
+        // black to the detector), and its noise must be measured inside.
+        for seed in 0..3 {
+            let mut img = disc(0.01, seed);
+            for (k, p) in img.data.iter_mut().enumerate() {
+                let (x, y) = ((k % 64) as f32 + 0.5 - 32.0, (k / 64) as f32 + 0.5 - 32.0);
+                p[3] = if x.hypot(y) < 12.0 { 1.0 } else { 0.0 };
+            }
+            let e = photo_edge_pixels(&img, &PhotoEdgeDetector::default());
+            let (mut on, mut off) = (0, 0);
+            for (k, _) in e.iter().enumerate().filter(|(_, b)| **b) {
+                let (x, y) = ((k % 64) as f32 + 0.5 - 32.0, (k / 64) as f32 + 0.5 - 32.0);
+                if (x.hypot(y) - 12.0).abs() <= 1.5 {
+                    on += 1;
+                } else {
+                    off += 1;
+                }
+            }
             assert!((60..=110).contains(&on), "seed {seed}: {on} outline pixels");
             assert!(off <= 2, "seed {seed}: {off} pixels off the outline");
         }
