@@ -77,9 +77,11 @@ impl RunArgs {
 /// The scene to train on and how to read it.
 #[derive(Debug, Args)]
 pub struct SceneArgs {
-    /// Scene folder: ABC-NEF / NeRF layout, EMAP layout, a COLMAP capture (a sparse model
-    /// in sparse/0, text or binary, with the photographs in images/), or projection
-    /// matrices (cameras/*.projmatrix with images/).
+    /// Scene folder: ABC-NEF / NeRF layout, EMAP layout, or a photo capture: a COLMAP
+    /// sparse model (sparse/0, text or binary, photographs in images/), LLFF
+    /// (poses_bounds.npy), instant-ngp / nerfstudio (transforms.json), NeuS / IDR
+    /// (cameras.npz with image/ and mask/), or projection matrices (cameras/*.projmatrix
+    /// with images/).
     #[arg(long, value_name = "DIR")]
     pub scene: PathBuf,
     /// Width the edge maps are resized to for training.

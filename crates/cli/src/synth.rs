@@ -64,6 +64,8 @@ pub enum CaptureLayoutArg {
     Transforms,
     /// `cameras/NNN.projmatrix`.
     Projmatrix,
+    /// NeuS / IDR `cameras.npz` with the object masks in `mask/`.
+    Neus,
 }
 
 fn write_capture(args: &SynthArgs, layout: CaptureLayoutArg, out: &std::path::Path) -> Result<()> {
@@ -91,6 +93,7 @@ fn write_capture(args: &SynthArgs, layout: CaptureLayoutArg, out: &std::path::Pa
         CaptureLayoutArg::ColmapText => nef_synth::CaptureLayout::ColmapText,
         CaptureLayoutArg::ColmapBinary => nef_synth::CaptureLayout::ColmapBinary,
         CaptureLayoutArg::Transforms => nef_synth::CaptureLayout::Transforms,
+        CaptureLayoutArg::Neus => nef_synth::CaptureLayout::Neus,
         CaptureLayoutArg::Projmatrix => nef_synth::CaptureLayout::ProjMatrix,
     };
     let opts = nef_synth::CaptureOptions {

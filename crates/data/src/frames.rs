@@ -111,6 +111,9 @@ pub(crate) struct FrameSpec {
     pub edge_path: PathBuf,
     /// Where the frame's colour image is expected (it may not exist).
     pub rgb_path: PathBuf,
+    /// The object's mask (grey, white on the object), when the layout has one: it becomes
+    /// the colour image's alpha.
+    pub mask_path: Option<PathBuf>,
     pub pose: Pose,
     pub camera: CameraSpec,
 }

@@ -304,6 +304,18 @@ pub fn load_alpha(path: impl AsRef<Path>) -> Result<Option<EdgeMap>, DataError> 
 }
 
 /// An alpha channel as a mask, unless nothing in it is transparent.
+/// Reads an object mask (grey or colour, white on the object; its luminance in `[0, 1]`) as
+/// an alpha map; `None` when it is white everywhere.
+pub(crate) fn load_mask(path: impl AsRef<Path>) -> Result<Option<EdgeMap>, DataError> {
+    let img = decode(path.as_ref())?;
+    let data = img
+        .to_luma32f()
+        .pixels()
+        .map(|p| p.0[0].clamp(0.0, 1.0))
+        .collect();
+    Ok(mask_of(img.width(), img.height(), data))
+}
+
 fn mask_of(width: u32, height: u32, data: Vec<f32>) -> Option<EdgeMap> {
     data.iter().any(|&a| a < MASK_ALPHA).then_some(EdgeMap {
         width,

@@ -10,7 +10,7 @@
 //! so the views a model trains on and is scored against are the protocol's.
 
 mod llff;
-mod neus;
+pub(crate) mod neus;
 mod npy;
 mod pixels;
 mod split;

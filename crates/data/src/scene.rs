@@ -9,7 +9,7 @@ use rayon::prelude::*;
 use crate::DataError;
 use crate::detect::{EdgeDetector, detect_edges};
 use crate::frames::{CENTRE_TOLERANCE_PX, CameraSpec, FrameSpec, SkippedView, frame_name};
-use crate::images::{EdgeMap, RgbImage, alpha_of, load_alpha, load_edge_map, load_rgb};
+use crate::images::{EdgeMap, RgbImage, alpha_of, load_alpha, load_edge_map, load_mask, load_rgb};
 use crate::layouts::{self, Layout};
 use crate::normalize::{CaptureFrame, normalise_views, region_of_interest};
 use crate::options::{EdgeMaps, EdgeOrigin, LoadOptions};
@@ -357,6 +357,11 @@ fn edge_detector(frames: &[FrameSpec], opts: &LoadOptions) -> Result<Option<Dete
             if !frames.iter().all(|f| f.rgb_path.is_file()) {
                 return Ok(None);
             }
+            // Photographs with object masks (NeuS/IDR): the photograph detector, on the
+            // object alone (it composites on black through the alpha).
+            if frames.iter().any(|f| f.mask_path.is_some()) {
+                return Ok(Some(Detector::Photo(PhotoEdgeDetector::default())));
+            }
             // The first render that decodes decides; an unreadable one is that view's
             // problem (it is skipped when its turn comes).
             let masked = frames
@@ -372,6 +377,33 @@ fn edge_detector(frames: &[FrameSpec], opts: &LoadOptions) -> Result<Option<Dete
             Ok((!has_maps).then_some(Detector::Photo(PhotoEdgeDetector::default())))
         }
     }
+}
+
+/// A view's colour image, its mask (when the layout has one) as its alpha, resampled onto
+/// its pinhole camera.
+fn load_colour(f: &FrameSpec) -> Result<RgbImage, DataError> {
+    let mut c = load_rgb(&f.rgb_path)?;
+    if let Some(path) = &f.mask_path
+        && let Some(m) = load_mask(path)?
+    {
+        if (m.width, m.height) != (c.width, c.height) {
+            return Err(DataError::SizeMismatch {
+                path: path.clone(),
+                detail: format!(
+                    "mask is {}x{} but its image {} is {}x{}",
+                    m.width,
+                    m.height,
+                    f.rgb_path.display(),
+                    c.width,
+                    c.height
+                ),
+            });
+        }
+        for (p, a) in c.data.iter_mut().zip(&m.data) {
+            p[3] = p[3].min(*a);
+        }
+    }
+    Ok(undistorted_rgb(f, c))
 }
 
 /// A distorted camera's image resampled onto its pinhole camera (others unchanged).
@@ -413,7 +445,7 @@ fn load_view(
                     source,
                 });
             }
-            let c = undistorted_rgb(f, load_rgb(&f.rgb_path)?);
+            let c = load_colour(f)?;
             (det.run(&c), Some(c), f.rgb_path.clone())
         }
         None => {
@@ -499,7 +531,7 @@ fn load_view(
     let p = &f.rgb_path;
     let colour = match colour {
         None if opts.load_rgb => {
-            let c = undistorted_rgb(f, load_rgb(p)?);
+            let c = load_colour(f)?;
             check_size(p, c.width, c.height)?;
             Some(c)
         }
@@ -508,10 +540,13 @@ fn load_view(
     let alpha = match &colour {
         _ if !opts.load_alpha => None,
         Some(c) => alpha_of(c),
-        None if p.is_file() => {
-            let a = load_alpha(p)?;
+        None if f.mask_path.is_some() || p.is_file() => {
+            let a = match &f.mask_path {
+                Some(m) => load_mask(m)?,
+                None => load_alpha(p)?,
+            };
             if let Some(a) = &a {
-                check_size(p, a.width, a.height)?;
+                check_size(f.mask_path.as_deref().unwrap_or(p), a.width, a.height)?;
             }
             a
         }

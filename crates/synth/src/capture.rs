@@ -23,6 +23,9 @@ pub enum CaptureLayout {
     ProjMatrix,
     /// instant-ngp / nerfstudio `transforms.json` (shared intrinsics, OPENCV distortion).
     Transforms,
+    /// NeuS / IDR: `cameras.npz` (`world_mat_i`, `scale_mat_i`), `image/NNNNNN.png` and the
+    /// object masks `mask/NNN.png` (no distortion).
+    Neus,
 }
 
 /// How to write a capture.
@@ -77,10 +80,16 @@ pub fn write_capture(
 }
 
 fn write_into(scene: &GeneratedScene, dir: &Path, opts: &CaptureOptions) -> Result<(), SynthError> {
-    let images = dir.join("images");
+    let neus = opts.layout == CaptureLayout::Neus;
+    let images = dir.join(if neus { "image" } else { "images" });
     mkdir(&images)?;
+    if neus {
+        mkdir(&dir.join("mask"))?;
+    }
     mkdir(&dir.join("gt"))?;
-    if opts.layout == CaptureLayout::ProjMatrix && opts.distortion.is_some() {
+    if matches!(opts.layout, CaptureLayout::ProjMatrix | CaptureLayout::Neus)
+        && opts.distortion.is_some()
+    {
         return Err(SynthError::BadOptions {
             detail: "projection matrices carry no lens distortion".into(),
         });
@@ -104,6 +113,7 @@ fn write_into(scene: &GeneratedScene, dir: &Path, opts: &CaptureOptions) -> Resu
             let angle = rng.uniform(0.0, std::f64::consts::TAU);
             let (w, h) = (img.width, img.height);
             let mut bytes = vec![0u8; (w * h * 3) as usize];
+            let mut mask = vec![0u8; if neus { (w * h) as usize } else { 0 }];
             for (p, px) in bytes.chunks_exact_mut(3).enumerate() {
                 let (u, v) = ((p as u32 % w) as f64 + 0.5, (p as u32 / w) as f64 + 0.5);
                 // Where the pinhole render saw what this (distorted) pixel sees.
@@ -111,6 +121,9 @@ fn write_into(scene: &GeneratedScene, dir: &Path, opts: &CaptureOptions) -> Resu
                 let (ux, uy) = d.undistort(x, y).unwrap_or((x, y));
                 let (su, sv) = (ux * k.fx + k.cx, uy * k.fy + k.cy);
                 let s = img.sample_bilinear(su, sv);
+                if let Some(m) = mask.get_mut(p) {
+                    *m = (s[3].clamp(0.0, 1.0) * 255.0).round() as u8;
+                }
                 let t = 0.5
                     + 0.5
                         * ((su / f64::from(w) - 0.5) * angle.cos()
@@ -123,11 +136,23 @@ fn write_into(scene: &GeneratedScene, dir: &Path, opts: &CaptureOptions) -> Resu
                     *o = (val.clamp(0.0, 1.0) * 255.0).round() as u8;
                 }
             }
-            let p = images.join(format!("{i:03}.png"));
+            let p = images.join(if neus {
+                format!("{i:06}.png")
+            } else {
+                format!("{i:03}.png")
+            });
             ImageBuffer::<Rgb<u8>, _>::from_raw(w, h, bytes)
                 .ok_or_else(|| image_err(&p, "buffer size mismatch"))?
                 .save(&p)
-                .map_err(|e| image_err(&p, e))
+                .map_err(|e| image_err(&p, e))?;
+            if neus {
+                let p = dir.join("mask").join(format!("{i:03}.png"));
+                image::GrayImage::from_raw(w, h, mask)
+                    .ok_or_else(|| image_err(&p, "buffer size mismatch"))?
+                    .save(&p)
+                    .map_err(|e| image_err(&p, e))?;
+            }
+            Ok(())
         },
     )?;
     if opts.layout == CaptureLayout::ProjMatrix {
@@ -141,6 +166,8 @@ fn write_into(scene: &GeneratedScene, dir: &Path, opts: &CaptureOptions) -> Resu
         }
     } else if opts.layout == CaptureLayout::Transforms {
         write_transforms(scene, dir, opts)?;
+    } else if neus {
+        write_neus(scene, dir, opts)?;
     } else {
         write_model(scene, dir, opts)?;
     }
@@ -194,6 +221,51 @@ fn write_transforms(
     })?;
     nef_io::write_atomic(&p, |w| w.write_all(text.as_bytes()))?;
     Ok(())
+}
+
+/// The `cameras.npz` of a NeuS capture: `world_mat_i` in the capture's frame, and
+/// `scale_mat_i` the unit sphere onto a sphere about the object (its curves' box, half its
+/// diagonal and 10 % more), as NeuS's preprocessing normalises.
+fn write_neus(scene: &GeneratedScene, dir: &Path, opts: &CaptureOptions) -> Result<(), SynthError> {
+    use crate::radiance::{rows4, scale_mat, world_mat, write_bytes};
+    let mut lo = nalgebra::Point3::from([f64::INFINITY; 3]);
+    let mut hi = nalgebra::Point3::from([f64::NEG_INFINITY; 3]);
+    for c in &scene.object.curves.curves {
+        for p in c.sample_uniform_t(32) {
+            lo = lo.inf(&p);
+            hi = hi.sup(&p);
+        }
+    }
+    if lo.x > hi.x {
+        return Err(SynthError::BadOptions {
+            detail: "the scene has no curves to centre the unit sphere on".into(),
+        });
+    }
+    let s = opts.to_capture;
+    let centre = s.apply(&nalgebra::center(&lo, &hi));
+    let radius = 0.55 * (hi - lo).norm() * s.scale;
+    let scale = rows4(&scale_mat(&centre, radius));
+    let arrays = scale.and_then(|scale| {
+        let mut out = Vec::new();
+        for (i, cam) in scene.train_cameras.iter().enumerate() {
+            let pose = s
+                .apply_pose(&cam.pose)
+                .map_err(|e| nef_data::DataError::Invalid {
+                    path: dir.join("cameras.npz"),
+                    detail: e.to_string(),
+                })?;
+            let w = world_mat(&nef_geometry::Camera::new(cam.intrinsics, pose));
+            out.push((format!("world_mat_{i}"), rows4(&w)?));
+            out.push((format!("scale_mat_{i}"), scale.clone()));
+        }
+        Ok(out)
+    });
+    let bytes = arrays.and_then(|arrays| {
+        let named: Vec<(&str, &nef_data::radiance::NpyArray)> =
+            arrays.iter().map(|(n, a)| (n.as_str(), a)).collect();
+        nef_data::radiance::npz_bytes(&named)
+    });
+    write_bytes(&dir.join("cameras.npz"), bytes)
 }
 
 /// The COLMAP model of the capture.
@@ -278,6 +350,7 @@ mod tests {
             (CaptureLayout::ColmapBinary, Some(lens)),
             (CaptureLayout::ProjMatrix, None),
             (CaptureLayout::Transforms, Some(lens)),
+            (CaptureLayout::Neus, None),
         ] {
             let binary = format!("{layout:?}");
             let opts = CaptureOptions {
@@ -292,6 +365,7 @@ mod tests {
                 &out,
                 &LoadOptions {
                     load_rgb: true,
+                    load_alpha: true,
                     edges: nef_data::EdgeMaps::Auto(nef_data::EdgeDetector::default()),
                     ..LoadOptions::default()
                 },
@@ -300,10 +374,24 @@ mod tests {
             let want_layout = match layout {
                 CaptureLayout::ProjMatrix => Layout::ProjMatrix,
                 CaptureLayout::Transforms => Layout::Transforms,
+                CaptureLayout::Neus => Layout::Neus,
                 _ => Layout::Colmap,
             };
             assert_eq!(loaded.layout, want_layout);
             assert_eq!(loaded.edge_origin, EdgeOrigin::DetectedPhoto);
+            // NeuS's masks are the views' alpha; the other photographs are opaque.
+            let neus = layout == CaptureLayout::Neus;
+            for v in &loaded.views {
+                let a = v
+                    .alpha
+                    .as_ref()
+                    .map(|a| a.data.iter().sum::<f32>() / a.data.len() as f32);
+                assert_eq!(a.is_some(), neus, "{binary}");
+                assert!(
+                    a.is_none_or(|a| a > 0.01 && a < 0.9),
+                    "{binary}: coverage {a:?}"
+                );
+            }
             assert_eq!(loaded.views.len(), 10);
             let capture = loaded.capture.unwrap();
             assert_eq!(capture.roi_source, RoiSource::EdgeHull);

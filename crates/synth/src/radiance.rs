@@ -610,7 +610,10 @@ fn write_png(path: &Path, w: u32, h: u32, rgb: &[u8]) -> Result<(), SynthError> 
     Ok(())
 }
 
-fn write_bytes(path: &Path, bytes: Result<Vec<u8>, nef_data::DataError>) -> Result<(), SynthError> {
+pub(crate) fn write_bytes(
+    path: &Path,
+    bytes: Result<Vec<u8>, nef_data::DataError>,
+) -> Result<(), SynthError> {
     let bytes = bytes.map_err(|e| SynthError::Array {
         path: path.to_path_buf(),
         detail: e.to_string(),
@@ -619,12 +622,12 @@ fn write_bytes(path: &Path, bytes: Result<Vec<u8>, nef_data::DataError>) -> Resu
     Ok(())
 }
 
-fn rows4(m: &Matrix4<f64>) -> Result<NpyArray, nef_data::DataError> {
+pub(crate) fn rows4(m: &Matrix4<f64>) -> Result<NpyArray, nef_data::DataError> {
     NpyArray::new(vec![4, 4], m.transpose().as_slice().to_vec())
 }
 
 /// NeuS's `world_mat`: `K [R | t]` (OpenCV pixel coordinates) as a 4 x 4.
-fn world_mat(cam: &Camera) -> Matrix4<f64> {
+pub(crate) fn world_mat(cam: &Camera) -> Matrix4<f64> {
     let mut k = Matrix4::identity();
     k.fixed_view_mut::<3, 3>(0, 0)
         .copy_from(&cam.intrinsics.to_opencv_matrix());
@@ -637,7 +640,7 @@ fn world_mat(cam: &Camera) -> Matrix4<f64> {
 }
 
 /// NeuS's `scale_mat`: the unit sphere onto the sphere of `radius` about `center`.
-fn scale_mat(center: &Point3<f64>, radius: f64) -> Matrix4<f64> {
+pub(crate) fn scale_mat(center: &Point3<f64>, radius: f64) -> Matrix4<f64> {
     let mut s = Matrix4::from_diagonal(&nalgebra::Vector4::new(radius, radius, radius, 1.0));
     s.fixed_view_mut::<3, 1>(0, 3).copy_from(&center.coords);
     s

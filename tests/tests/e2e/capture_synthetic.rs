@@ -77,3 +77,49 @@ fn a_colmap_capture_of_photographs_reconstructs_in_its_own_frame() {
                 .all(|a| p[a] > frame.roi.min[a] - grow && p[a] < frame.roi.max[a] + grow))
     );
 }
+
+/// A NeuS/IDR capture (`cameras.npz`, `image/`, `mask/`): the masks become the views' alpha,
+/// so the photographs' edges are the object's alone and the view-consistency test runs;
+/// the curves come back in `world_mat`'s frame.
+#[test]
+fn a_neus_capture_with_masks_reconstructs_in_its_own_frame() {
+    let d = tempfile::tempdir().unwrap();
+    let spec = builtin_objects()
+        .into_iter()
+        .find(|o| o.name == "box")
+        .unwrap();
+    let scene = generate(&spec, &RenderOptions::small(160, 24), &d.path().join("box")).unwrap();
+    let opts = CaptureOptions {
+        layout: nef_synth::CaptureLayout::Neus,
+        ..CaptureOptions::default()
+    };
+    let capture = d.path().join("capture");
+    write_capture(&scene, &capture, &opts).unwrap();
+    let cfg = crate::reconstruct_synthetic::small_config();
+    let out = d.path().join("out");
+    let report = reconstruct(&capture, &out, &cfg, &mut |_| {}).unwrap();
+    assert_eq!(report.edge_maps, nef_data::EdgeOrigin::DetectedPhoto);
+    assert!(report.capture.is_some());
+    let vc = report
+        .view_consistency
+        .as_ref()
+        .expect("the masks reach the test");
+    assert_eq!(vc.masked_views, 24);
+    let curves = CurveSet::read_json(out.join("curves.json")).unwrap();
+    let back = opts.to_capture.inverse();
+    let world = curves.map_points(|p| back.apply(p));
+    let gt = GroundTruth::from_curves(&scene.object.curves);
+    let e = evaluate_curves(&world, &gt, Protocols::Both);
+    let (nef, strict) = (e.nef.unwrap(), e.strict.unwrap());
+    eprintln!(
+        "box NeuS capture: {} curves, NEF CD {:.4} F {:.3}; strict acc {:.2} comp {:.2} F@0.01 {:.1}",
+        curves.len(),
+        nef.chamfer,
+        nef.fscore,
+        strict.accuracy,
+        strict.completeness,
+        strict.fscore(0.01).unwrap()
+    );
+    assert!(nef.fscore > 0.95, "NEF {nef:?}");
+    assert!(strict.fscore(0.01).unwrap() > 85.0);
+}

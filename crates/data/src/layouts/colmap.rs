@@ -68,6 +68,7 @@ pub(crate) fn parse(root: &Path, opts: &LoadOptions) -> Result<Parsed, DataError
                         index,
                         edge_path: edge_path(root, &im.name),
                         rgb_path,
+                        mask_path: None,
                         pose,
                         camera: CameraSpec::Calibrated {
                             intrinsics,

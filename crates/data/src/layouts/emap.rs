@@ -101,6 +101,7 @@ pub(crate) fn parse(root: &Path, opts: &LoadOptions) -> Result<Parsed, DataError
                         index,
                         edge_path: edge_dir.join(&name),
                         rgb_path: root.join(COLOR_DIR).join(&name),
+                        mask_path: None,
                         pose,
                         camera: CameraSpec::SizedK {
                             k,

@@ -54,6 +54,7 @@ pub(crate) fn parse(root: &Path, opts: &LoadOptions) -> Result<Parsed, DataError
                     index,
                     edge_path: super::colmap::edge_path(root, &name),
                     rgb_path: file.clone(),
+                    mask_path: None,
                     pose,
                     camera: CameraSpec::Calibrated {
                         intrinsics,

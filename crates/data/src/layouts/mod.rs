@@ -12,6 +12,7 @@ pub(crate) mod colmap;
 pub(crate) mod emap;
 pub(crate) mod llff;
 pub mod nerf;
+pub(crate) mod neus;
 pub(crate) mod projmatrix;
 pub mod transforms;
 
@@ -32,6 +33,9 @@ pub enum Layout {
     /// instant-ngp / nerfstudio: one `transforms.json` (OpenGL camera-to-world, shared or
     /// per-frame intrinsics with distortion), in the capture's own frame.
     Transforms,
+    /// NeuS / IDR: `cameras.npz` (`world_mat_i`, `scale_mat_i`), `image/` and `mask/`, in
+    /// the capture's own frame (`world_mat`'s).
+    Neus,
 }
 
 /// A layout reader: how to recognise its folders and read their camera file.
@@ -68,6 +72,11 @@ const READERS: &[Reader] = &[
         layout: Layout::Transforms,
         detect: transforms::detect,
         parse: transforms::parse,
+    },
+    Reader {
+        layout: Layout::Neus,
+        detect: neus::detect,
+        parse: neus::parse,
     },
     Reader {
         layout: Layout::ProjMatrix,

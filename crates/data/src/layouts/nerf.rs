@@ -150,6 +150,7 @@ fn frame_spec(
         index,
         edge_path,
         rgb_path,
+        mask_path: None,
         pose,
         camera,
     })

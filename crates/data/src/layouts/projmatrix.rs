@@ -239,6 +239,7 @@ fn frame_spec(root: &Path, index: usize, img: &Path, cam: &Path) -> Result<Frame
         index,
         edge_path: super::colmap::edge_path(root, &crate::frames::frame_name(img)),
         rgb_path: img.to_path_buf(),
+        mask_path: None,
         pose,
         camera: CameraSpec::Calibrated {
             intrinsics,

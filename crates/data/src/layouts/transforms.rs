@@ -247,6 +247,7 @@ fn frame_spec(
         index,
         edge_path: super::colmap::edge_path(root, &name),
         rgb_path,
+        mask_path: None,
         pose,
         camera: CameraSpec::Calibrated {
             intrinsics,

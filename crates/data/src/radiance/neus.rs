@@ -22,7 +22,7 @@ pub const NEUS_CAMERA_FILES: [&str; 2] = ["cameras.npz", "cameras_sphere.npz"];
 const MAX_SKEW: f64 = 1e-6;
 
 /// The first NeuS camera file present in `dir`.
-pub(super) fn camera_file(dir: &Path) -> Option<PathBuf> {
+pub(crate) fn camera_file(dir: &Path) -> Option<PathBuf> {
     NEUS_CAMERA_FILES
         .iter()
         .map(|f| dir.join(f))
@@ -161,10 +161,11 @@ fn to_rows(m: &Matrix4<f64>) -> [[f64; 4]; 4] {
     std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)]))
 }
 
-/// Each camera's projection `P = world_mat @ scale_mat` (first 3 rows), or why it has none,
-/// by view id; and the scene's `scale_mat` (of the lowest id).
+/// Each camera's projection `P = world_mat @ scale_mat` (first 3 rows) with its
+/// `scale_mat`, or why it has none, by view id; and the scene's `scale_mat` (of the lowest
+/// id).
 type Projections = (
-    BTreeMap<usize, Result<Matrix3x4<f64>, String>>,
+    BTreeMap<usize, Result<(Matrix3x4<f64>, Matrix4<f64>), String>>,
     Option<Matrix4<f64>>,
 );
 
@@ -182,7 +183,7 @@ fn projections(npz: &NpzFile) -> Result<Projections, DataError> {
         .collect();
     if !ids.is_empty() {
         for id in ids {
-            let p = (|| -> Result<Matrix3x4<f64>, String> {
+            let p = (|| -> Result<(Matrix3x4<f64>, Matrix4<f64>), String> {
                 let shape_err = |k: &str, a: &NpyArray| {
                     format!("{k} in {file} has shape {:?}, expected (4, 4)", a.shape)
                 };
@@ -199,7 +200,7 @@ fn projections(npz: &NpzFile) -> Result<Projections, DataError> {
                 if scale0.is_none() {
                     scale0 = Some(s);
                 }
-                Ok((w * s).fixed_view::<3, 4>(0, 0).into_owned())
+                Ok(((w * s).fixed_view::<3, 4>(0, 0).into_owned(), s))
             })();
             out.insert(id, p);
         }
@@ -260,7 +261,7 @@ fn projections(npz: &NpzFile) -> Result<Projections, DataError> {
                 if scale0.is_none() {
                     scale0 = Some(s);
                 }
-                km * em * s
+                (km * em * s, s)
             });
             out.insert(id, p);
         }
@@ -273,15 +274,30 @@ fn projections(npz: &NpzFile) -> Result<Projections, DataError> {
 }
 
 /// One view's files and camera, before decoding.
-struct Spec {
-    id: usize,
-    image: PathBuf,
-    mask: Option<PathBuf>,
-    camera: DecomposedCamera,
-    pose: Pose,
+pub(crate) struct Spec {
+    pub id: usize,
+    pub image: PathBuf,
+    pub mask: Option<PathBuf>,
+    /// The camera in the normalised frame (`world_mat @ scale_mat`).
+    pub camera: DecomposedCamera,
+    pub pose: Pose,
+    /// The view's `scale_mat`: the normalised frame to the capture's world.
+    pub scale: Matrix4<f64>,
 }
 
-pub(super) fn load(dir: &Path, opts: &RadianceOptions) -> Result<Loaded, DataError> {
+/// The cameras of a NeuS/IDR folder, before any image is decoded.
+pub(crate) struct Specs {
+    /// The camera file read.
+    pub cam_path: PathBuf,
+    pub specs: Vec<Spec>,
+    /// Views left out: name and reason.
+    pub skipped: Vec<(String, String)>,
+    /// The scene's `scale_mat` (of the lowest id).
+    pub scale0: Option<Matrix4<f64>>,
+}
+
+/// Reads the camera file and lists the views of the NeuS/IDR folder `dir`.
+pub(crate) fn specs(dir: &Path) -> Result<Specs, DataError> {
     let cam_path = camera_file(dir).ok_or_else(|| DataError::UnknownRadianceLayout {
         dir: dir.to_path_buf(),
     })?;
@@ -316,7 +332,7 @@ pub(super) fn load(dir: &Path, opts: &RadianceOptions) -> Result<Loaded, DataErr
         let camera = match projections.get(&id) {
             None => Err(format!("{cam_name} has no camera for view {id}")),
             Some(Err(e)) => Err(e.clone()),
-            Some(Ok(p)) => decompose_projection(p).and_then(|c| {
+            Some(Ok((p, scale))) => decompose_projection(p).and_then(|c| {
                 let skew = c.k[(0, 1)];
                 if skew.abs() > MAX_SKEW * c.k[(0, 0)] {
                     return Err(format!(
@@ -326,11 +342,11 @@ pub(super) fn load(dir: &Path, opts: &RadianceOptions) -> Result<Loaded, DataErr
                     ));
                 }
                 let pose = c.pose().map_err(|e| e.to_string())?;
-                Ok((c, pose))
+                Ok((c, pose, *scale))
             }),
         };
         match camera {
-            Ok((camera, pose)) => {
+            Ok((camera, pose, scale)) => {
                 let mask = dtu_mask_path(dir, id);
                 if has_masks && mask.is_none() {
                     tracing::warn!("{}: no mask for view {id}", dir.join("mask").display());
@@ -341,6 +357,7 @@ pub(super) fn load(dir: &Path, opts: &RadianceOptions) -> Result<Loaded, DataErr
                     mask,
                     camera,
                     pose,
+                    scale,
                 });
             }
             Err(reason) => skip(
@@ -350,6 +367,21 @@ pub(super) fn load(dir: &Path, opts: &RadianceOptions) -> Result<Loaded, DataErr
             ),
         }
     }
+    Ok(Specs {
+        cam_path,
+        specs,
+        skipped,
+        scale0,
+    })
+}
+
+pub(super) fn load(dir: &Path, opts: &RadianceOptions) -> Result<Loaded, DataError> {
+    let Specs {
+        cam_path,
+        specs,
+        mut skipped,
+        scale0,
+    } = specs(dir)?;
     // The reduction: asked, else RegNeRF's 4 (its evaluation reduces every DTU image by 4,
     // so training must see the same pixels), else none when the sides do not divide by 4.
     let reduce = match opts.downsample {
