@@ -47,11 +47,14 @@ pub enum Target {
     ProjMatrix,
     /// An instant-ngp / nerfstudio `transforms.json`, through `load_scene`.
     CaptureTransforms,
+    /// A NeuS / IDR `cameras.npz` (a zip of `.npy` arrays), through `load_scene`, with
+    /// `image/` and `mask/`.
+    CamerasNpz,
 }
 
 impl Target {
     /// Every target.
-    pub const ALL: [Target; 15] = [
+    pub const ALL: [Target; 16] = [
         Target::Ply,
         Target::Obj,
         Target::CurveJson,
@@ -67,6 +70,7 @@ impl Target {
         Target::ColmapBinary,
         Target::ProjMatrix,
         Target::CaptureTransforms,
+        Target::CamerasNpz,
     ];
 
     /// The target's name on the command line.
@@ -87,6 +91,7 @@ impl Target {
             Target::ColmapBinary => "colmap-binary",
             Target::ProjMatrix => "projmatrix",
             Target::CaptureTransforms => "capture-transforms",
+            Target::CamerasNpz => "cameras-npz",
         }
     }
 
@@ -163,7 +168,8 @@ impl Harness {
             | Target::ColmapText
             | Target::ColmapBinary
             | Target::ProjMatrix
-            | Target::CaptureTransforms => {
+            | Target::CaptureTransforms
+            | Target::CamerasNpz => {
                 let opts = nef_data::LoadOptions {
                     load_alpha: true,
                     edges: nef_data::EdgeMaps::Auto(nef_data::EdgeDetector::default()),

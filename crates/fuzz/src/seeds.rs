@@ -21,6 +21,8 @@ use crate::Target;
 const SIDE: u32 = 16;
 /// Frames of the scratch scenes.
 const FRAMES: usize = 3;
+/// Side of the NeuS target's photographs.
+const NPZ_SIDE: u32 = 48;
 
 fn read(data: &Path, rel: &str) -> Result<Vec<u8>> {
     let p = data.join(rel);
@@ -242,7 +244,8 @@ pub fn seeds(target: Target, data: Option<&Path>) -> Result<Vec<Vec<u8>>> {
         Target::ColmapText
         | Target::ColmapBinary
         | Target::ProjMatrix
-        | Target::CaptureTransforms => {}
+        | Target::CaptureTransforms
+        | Target::CamerasNpz => {}
     }
     match target {
         Target::ColmapText => {
@@ -278,6 +281,10 @@ pub fn seeds(target: Target, data: Option<&Path>) -> Result<Vec<Vec<u8>>> {
         Target::CaptureTransforms => {
             out.push(ring_transforms(false)?.into_bytes());
             out.push(ring_transforms(true)?.into_bytes());
+        }
+        Target::CamerasNpz => {
+            out.push(ring_npz(false)?);
+            out.push(ring_npz(true)?);
         }
         _ => {}
     }
@@ -367,6 +374,60 @@ fn ring_transforms(per_frame: bool) -> Result<String> {
         frames,
     };
     Ok(serde_json::to_string_pretty(&t)?)
+}
+
+/// The ring cameras as a NeuS `cameras.npz`: `world_mat_i` (`K [R | t]`, OpenCV pixel
+/// coordinates) and `scale_mat_i` (the unit sphere about the ring's centre), or (with
+/// `arrays`) the `intrinsics` and `extrinsics` arrays with one `scale_mat`.
+fn ring_npz(arrays: bool) -> Result<Vec<u8>> {
+    use nef_data::radiance::{NpyArray, npz_bytes};
+    use nef_geometry::{Matrix3, Matrix4};
+    let scale_px = f64::from(NPZ_SIDE) / f64::from(SIDE);
+    let (f, c) = (ring_focal() * scale_px, 0.5 * f64::from(NPZ_SIDE));
+    let k = nef_geometry::Intrinsics::new(f, f, c, c, NPZ_SIDE, NPZ_SIDE)?.to_opencv_matrix();
+    let extrinsic = |p: &nef_geometry::Pose| -> Matrix4<f64> {
+        let r: Matrix3<f64> = p.rotation().transpose();
+        let mut e = Matrix4::identity();
+        e.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
+        e.fixed_view_mut::<3, 1>(0, 3)
+            .copy_from(&(-(r * p.center().coords)));
+        e
+    };
+    let mut scale = Matrix4::identity();
+    scale.fixed_view_mut::<3, 1>(0, 3).fill(0.5);
+    let rows = |m: &[f64], shape: Vec<usize>| NpyArray::new(shape, m.to_vec());
+    let row_major4 = |m: &Matrix4<f64>| m.transpose().as_slice().to_vec();
+    let poses = ring_poses()?;
+    let mut named = Vec::new();
+    if arrays {
+        let ks: Vec<f64> = poses
+            .iter()
+            .flat_map(|_| k.transpose().as_slice().to_vec())
+            .collect();
+        let es: Vec<f64> = poses
+            .iter()
+            .flat_map(|p| row_major4(&extrinsic(p)))
+            .collect();
+        named.push(("intrinsics".to_string(), rows(&ks, vec![FRAMES, 3, 3])?));
+        named.push(("extrinsics".to_string(), rows(&es, vec![FRAMES, 4, 4])?));
+        named.push((
+            "scale_mat".to_string(),
+            rows(&row_major4(&scale), vec![4, 4])?,
+        ));
+    } else {
+        let mut k4 = Matrix4::identity();
+        k4.fixed_view_mut::<3, 3>(0, 0).copy_from(&k);
+        for (i, p) in poses.iter().enumerate() {
+            let w = k4 * extrinsic(p);
+            named.push((format!("world_mat_{i}"), rows(&row_major4(&w), vec![4, 4])?));
+            named.push((
+                format!("scale_mat_{i}"),
+                rows(&row_major4(&scale), vec![4, 4])?,
+            ));
+        }
+    }
+    let refs: Vec<(&str, &NpyArray)> = named.iter().map(|(n, a)| (n.as_str(), a)).collect();
+    Ok(npz_bytes(&refs)?)
 }
 
 /// Ring camera `k` as `.projmatrix` text.
@@ -623,6 +684,29 @@ pub(crate) fn prepare_scratch(target: Target, dir: &Path, data: Option<&Path>) -
                 save(photo(k), dir.join(format!("images/{k:03}.png")))?;
             }
             dir.join("transforms.json")
+        }
+        Target::CamerasNpz => {
+            // Larger photographs than the others: the detector measures the noise inside
+            // the mask, which a 16-pixel square would fill with its own edges.
+            for k in 0..FRAMES {
+                let photo = image::RgbImage::from_fn(NPZ_SIDE, NPZ_SIDE, |i, j| {
+                    let inside =
+                        (16 + k as u32..30 + k as u32).contains(&i) && (16..30).contains(&j);
+                    image::Rgb(if inside {
+                        [220, 200, 180]
+                    } else {
+                        [90, 100, 110]
+                    })
+                });
+                save(photo.into(), dir.join(format!("image/{k:06}.png")))?;
+                // The mask: all but a 2-pixel border.
+                let mask = GrayImage::from_fn(NPZ_SIDE, NPZ_SIDE, |i, j| {
+                    let inside = (2..NPZ_SIDE - 2).contains(&i) && (2..NPZ_SIDE - 2).contains(&j);
+                    Luma([if inside { 255 } else { 0 }])
+                });
+                save(mask.into(), dir.join(format!("mask/{k:03}.png")))?;
+            }
+            dir.join("cameras.npz")
         }
         Target::Checkpoint => dir.join("field.nef"),
         Target::TrainState => dir.join("state"),

@@ -145,3 +145,7 @@ fn projmatrix() {
 fn capture_transforms() {
     fuzz(Target::CaptureTransforms);
 }
+#[test]
+fn cameras_npz() {
+    fuzz(Target::CamerasNpz);
+}
