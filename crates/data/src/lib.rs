@@ -35,7 +35,8 @@ pub use normalize::{BOX_MARGIN, CaptureFrame, RoiSource};
 pub use options::{EdgeMaps, EdgeOrigin, EdgeSource, LoadOptions, Split};
 pub use photo::{PhotoEdgeDetector, detect_photo_edges, photo_edge_pixels};
 pub use scene::{
-    EMPTY_EDGE_THRESHOLD, FEW_VIEWS, MIN_VIEWS, Scene, View, available_memory, load_scene,
+    ColourSource, EMPTY_EDGE_THRESHOLD, FEW_VIEWS, MIN_VIEWS, Scene, View, available_memory,
+    load_scene,
 };
 
 /// `Ok` when `path` is a file; otherwise [`DataError::MissingFolder`] naming its folder when

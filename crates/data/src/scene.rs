@@ -7,6 +7,7 @@ use nef_geometry::{Aabb, Camera, Intrinsics};
 use rayon::prelude::*;
 
 use crate::DataError;
+use crate::colmap::Distortion;
 use crate::detect::{EdgeDetector, detect_edges};
 use crate::frames::{CENTRE_TOLERANCE_PX, CameraSpec, FrameSpec, SkippedView, frame_name};
 use crate::images::{EdgeMap, RgbImage, alpha_of, load_alpha, load_edge_map, load_mask, load_rgb};
@@ -37,6 +38,66 @@ pub struct View {
     /// Where the edge map was read from: the edge-map file, or the colour image it was
     /// detected on.
     pub edge_path: PathBuf,
+    /// How to read the view's colour image again at full size, as the loader did (the
+    /// photo previews); `None` for views made in memory.
+    pub colour: Option<ColourSource>,
+}
+
+/// Where a view's colour image comes from and what the loader does to it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ColourSource {
+    /// The colour image.
+    pub path: PathBuf,
+    /// The object mask that becomes its alpha (NeuS/IDR's `mask/`).
+    pub mask: Option<PathBuf>,
+    /// The full-size pinhole camera and the lens the image is resampled from.
+    pub lens: Option<(Intrinsics, Distortion)>,
+}
+
+impl ColourSource {
+    fn of(f: &FrameSpec) -> Self {
+        Self {
+            path: f.rgb_path.clone(),
+            mask: f.mask_path.clone(),
+            lens: match &f.camera {
+                CameraSpec::Calibrated {
+                    intrinsics,
+                    distortion,
+                } => Some((*intrinsics, *distortion)),
+                _ => None,
+            },
+        }
+    }
+
+    /// The colour image at full size as the loader reads it: the mask as its alpha, the
+    /// lens removed.
+    pub fn load(&self) -> Result<RgbImage, DataError> {
+        let mut c = load_rgb(&self.path)?;
+        if let Some(path) = &self.mask
+            && let Some(m) = load_mask(path)?
+        {
+            if (m.width, m.height) != (c.width, c.height) {
+                return Err(DataError::SizeMismatch {
+                    path: path.clone(),
+                    detail: format!(
+                        "mask is {}x{} but its image {} is {}x{}",
+                        m.width,
+                        m.height,
+                        self.path.display(),
+                        c.width,
+                        c.height
+                    ),
+                });
+            }
+            for (p, a) in c.data.iter_mut().zip(&m.data) {
+                p[3] = p[3].min(*a);
+            }
+        }
+        Ok(match &self.lens {
+            Some((k, d)) => undistort_rgb(c, k, d),
+            None => c,
+        })
+    }
 }
 
 /// A loaded scene: views in file order, plus the region and depth range to reconstruct in.
@@ -379,44 +440,6 @@ fn edge_detector(frames: &[FrameSpec], opts: &LoadOptions) -> Result<Option<Dete
     }
 }
 
-/// A view's colour image, its mask (when the layout has one) as its alpha, resampled onto
-/// its pinhole camera.
-fn load_colour(f: &FrameSpec) -> Result<RgbImage, DataError> {
-    let mut c = load_rgb(&f.rgb_path)?;
-    if let Some(path) = &f.mask_path
-        && let Some(m) = load_mask(path)?
-    {
-        if (m.width, m.height) != (c.width, c.height) {
-            return Err(DataError::SizeMismatch {
-                path: path.clone(),
-                detail: format!(
-                    "mask is {}x{} but its image {} is {}x{}",
-                    m.width,
-                    m.height,
-                    f.rgb_path.display(),
-                    c.width,
-                    c.height
-                ),
-            });
-        }
-        for (p, a) in c.data.iter_mut().zip(&m.data) {
-            p[3] = p[3].min(*a);
-        }
-    }
-    Ok(undistorted_rgb(f, c))
-}
-
-/// A distorted camera's image resampled onto its pinhole camera (others unchanged).
-fn undistorted_rgb(f: &FrameSpec, img: RgbImage) -> RgbImage {
-    match &f.camera {
-        CameraSpec::Calibrated {
-            intrinsics,
-            distortion,
-        } => undistort_rgb(img, intrinsics, distortion),
-        _ => img,
-    }
-}
-
 /// The file a view's edge map came from.
 fn edge_path_of(f: &FrameSpec, detected: bool) -> PathBuf {
     if detected {
@@ -445,7 +468,7 @@ fn load_view(
                     source,
                 });
             }
-            let c = load_colour(f)?;
+            let c = ColourSource::of(f).load()?;
             (det.run(&c), Some(c), f.rgb_path.clone())
         }
         None => {
@@ -531,7 +554,7 @@ fn load_view(
     let p = &f.rgb_path;
     let colour = match colour {
         None if opts.load_rgb => {
-            let c = load_colour(f)?;
+            let c = ColourSource::of(f).load()?;
             check_size(p, c.width, c.height)?;
             Some(c)
         }
@@ -581,6 +604,7 @@ fn load_view(
             rgb,
             alpha,
             edge_path,
+            colour: Some(ColourSource::of(f)),
         },
         empty,
     ))

@@ -686,17 +686,16 @@ fn write_outputs(
         let v = &scene.views[k * scene.views.len() / n.max(1)];
         let img = draw_curves_over_view(&v.camera, &v.edge, curves);
         save_png(&img, &staging.path(&format!("preview_view_{k}.png")))?;
-        // Photographs: the curves over the photograph too (read again when it was not kept;
-        // a lens's distortion is not removed there).
+        // Photographs: the curves over the photograph too (read again, as the loader read
+        // it, when it was not kept).
         if scene.capture.is_some() {
             let photo = match &v.rgb {
                 Some(rgb) => Some(std::borrow::Cow::Borrowed(rgb)),
-                None if scene.edge_origin == EdgeOrigin::DetectedPhoto => {
-                    nef_data::load_rgb(&v.edge_path)
-                        .ok()
-                        .map(std::borrow::Cow::Owned)
-                }
-                None => None,
+                None => v
+                    .colour
+                    .as_ref()
+                    .and_then(|c| c.load().ok())
+                    .map(std::borrow::Cow::Owned),
             };
             if let Some(rgb) = photo {
                 let img = draw_curves_over_photo(&v.camera, &rgb, curves);

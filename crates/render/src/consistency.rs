@@ -549,6 +549,7 @@ mod tests {
                     rgb: None,
                     alpha: Some(EdgeMap::new(size, size, alpha).unwrap()),
                     edge_path: format!("{i}.png").into(),
+                    colour: None,
                 }
             })
             .collect();

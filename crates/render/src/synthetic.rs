@@ -53,6 +53,7 @@ pub fn wire_cube_scene(n_views: usize, size: u32) -> Result<Scene, RenderError> 
             rgb: None,
             alpha: None,
             edge_path: format!("{i}.png").into(),
+            colour: None,
         });
     }
     Ok(Scene {

@@ -379,6 +379,18 @@ mod tests {
             };
             assert_eq!(loaded.layout, want_layout);
             assert_eq!(loaded.edge_origin, EdgeOrigin::DetectedPhoto);
+            // Each view's colour image reads again, at full size, as the loader read it
+            // (undistorted, masked): the previews draw on it.
+            for v in &loaded.views {
+                let full = v.colour.as_ref().unwrap().load().unwrap();
+                let rgb = v.rgb.as_ref().unwrap();
+                let again = if (full.width, full.height) == (rgb.width, rgb.height) {
+                    full
+                } else {
+                    full.resized(rgb.width, rgb.height)
+                };
+                assert_eq!(&again, rgb, "{binary}");
+            }
             // NeuS's masks are the views' alpha; the other photographs are opaque.
             let neus = layout == CaptureLayout::Neus;
             for v in &loaded.views {
