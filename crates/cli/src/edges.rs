@@ -27,9 +27,10 @@ pub fn run(args: &EdgesArgs) -> Result<()> {
         v.edge.to_png(args.output.join(format!("{}.png", v.name)))?;
     }
     println!(
-        "{} edge maps ({:?}) in {}",
+        "{} edge maps ({:?}: {}) in {}",
         scene.views.len(),
         scene.edge_origin,
+        scene.edge_reason,
         args.output.display()
     );
     if let Some(c) = &scene.capture {

@@ -150,6 +150,9 @@ pub fn summary(r: &ReconstructReport) -> String {
             nef_data::EdgeOrigin::DetectedPhoto => "edges detected on the photographs",
         }
     );
+    if !r.edge_reason.is_empty() {
+        let _ = writeln!(s, "edge maps: {}", r.edge_reason);
+    }
     if let Some(c) = &r.capture {
         let _ = writeln!(
             s,

@@ -111,6 +111,8 @@ pub struct Scene {
     pub views: Vec<View>,
     /// Where the views' edge maps came from.
     pub edge_origin: EdgeOrigin,
+    /// Why (`--edges auto` decides from the scene's images).
+    pub edge_reason: String,
     /// Box the object lies in (world frame).
     pub bounds: Aabb,
     /// Near bound of the sampling range along rays.
@@ -198,7 +200,7 @@ pub fn load_scene(dir: impl AsRef<Path>, opts: &LoadOptions) -> Result<Scene, Da
         });
     }
     check_memory(&parsed.frames, opts)?;
-    let detector = edge_detector(&parsed.frames, opts)?;
+    let (detector, edge_reason) = edge_detector(&parsed.frames, opts)?;
     let results: Vec<Result<(View, bool), DataError>> = parsed
         .frames
         .par_iter()
@@ -282,6 +284,7 @@ pub fn load_scene(dir: impl AsRef<Path>, opts: &LoadOptions) -> Result<Scene, Da
             Some(Detector::Render(_)) => EdgeOrigin::Detected,
             Some(Detector::Photo(_)) => EdgeOrigin::DetectedPhoto,
         },
+        edge_reason: edge_reason.to_string(),
         bounds,
         near,
         far,
@@ -408,20 +411,37 @@ impl Detector {
     }
 }
 
-/// The detector to run on every view's colour image, or `None` to read the edge-map files.
-fn edge_detector(frames: &[FrameSpec], opts: &LoadOptions) -> Result<Option<Detector>, DataError> {
+/// The detector to run on every view's colour image, or `None` to read the edge-map files,
+/// and why.
+fn edge_detector(
+    frames: &[FrameSpec],
+    opts: &LoadOptions,
+) -> Result<(Option<Detector>, &'static str), DataError> {
     match opts.edges {
-        EdgeMaps::Files => Ok(None),
-        EdgeMaps::Detect(d) => Ok(Some(Detector::Render(d))),
-        EdgeMaps::DetectPhoto(d) => Ok(Some(Detector::Photo(d))),
+        EdgeMaps::Files => Ok((None, "--edges files: the scene's edge-map files")),
+        EdgeMaps::Detect(d) => Ok((
+            Some(Detector::Render(d)),
+            "--edges detect: the render detector on the colour images",
+        )),
+        EdgeMaps::DetectPhoto(d) => Ok((
+            Some(Detector::Photo(d)),
+            "--edges photo: the photograph detector on the colour images",
+        )),
         EdgeMaps::Auto(d) => {
             if !frames.iter().all(|f| f.rgb_path.is_file()) {
-                return Ok(None);
+                return Ok((
+                    None,
+                    "not every view has its colour image: the scene's edge-map files",
+                ));
             }
             // Photographs with object masks (NeuS/IDR): the photograph detector, on the
             // object alone (it composites on black through the alpha).
             if frames.iter().any(|f| f.mask_path.is_some()) {
-                return Ok(Some(Detector::Photo(PhotoEdgeDetector::default())));
+                return Ok((
+                    Some(Detector::Photo(PhotoEdgeDetector::default())),
+                    "photographs with object masks: the photograph detector on the masked \
+                     object",
+                ));
             }
             // The first render that decodes decides; an unreadable one is that view's
             // problem (it is skipped when its turn comes).
@@ -430,12 +450,25 @@ fn edge_detector(frames: &[FrameSpec], opts: &LoadOptions) -> Result<Option<Dete
                 .find_map(|f| load_alpha(&f.rgb_path).ok())
                 .is_some_and(|a| a.is_some());
             if masked {
-                return Ok(Some(Detector::Render(d)));
+                return Ok((
+                    Some(Detector::Render(d)),
+                    "renders with a transparent background: the render detector",
+                ));
             }
             let has_maps = frames
                 .first()
                 .is_some_and(|f| f.edge_path != f.rgb_path && f.edge_path.is_file());
-            Ok((!has_maps).then_some(Detector::Photo(PhotoEdgeDetector::default())))
+            Ok(if has_maps {
+                (
+                    None,
+                    "opaque images with edge maps beside them: the edge-map files",
+                )
+            } else {
+                (
+                    Some(Detector::Photo(PhotoEdgeDetector::default())),
+                    "opaque photographs without edge maps: the photograph detector",
+                )
+            })
         }
     }
 }

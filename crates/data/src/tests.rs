@@ -720,6 +720,11 @@ fn edge_maps_detected_on_renders() {
     let d = nerf_scene(true);
     let s = load_scene(d.path(), &auto).unwrap();
     assert_eq!(s.edge_origin, EdgeOrigin::Files);
+    assert!(
+        s.edge_reason.contains("edge maps beside them"),
+        "{}",
+        s.edge_reason
+    );
     assert!(s.views[0].edge_path.ends_with("train/0_colors.png"));
     // Renders of an object on a transparent background: Auto detects, and the maps no
     // longer need to exist.
@@ -735,6 +740,11 @@ fn edge_maps_detected_on_renders() {
     }
     let s = load_scene(d.path(), &auto).unwrap();
     assert_eq!(s.edge_origin, EdgeOrigin::Detected);
+    assert!(
+        s.edge_reason.contains("transparent background"),
+        "{}",
+        s.edge_reason
+    );
     let v = &s.views[1];
     assert!(v.edge_path.ends_with("train_img/1_colors.png"));
     assert!(v.edge.get(4, 8) > 0.9 && v.edge.get(11, 8) > 0.9);

@@ -271,6 +271,10 @@ pub struct ReconstructReport {
     pub settings: ReconstructConfig,
     /// Whether the edge maps were the scene's files or detected on its renders.
     pub edge_maps: EdgeOrigin,
+    /// Why those edge maps: what `--edges auto` saw in the scene's images, or the option
+    /// given (empty in reports written before it was kept).
+    #[serde(default)]
+    pub edge_reason: String,
     /// The views left out, each with the reason (a file that cannot be read, a bad pose).
     pub skipped_views: Vec<SkippedView>,
     /// What the view-consistency test cleared before training (`None`: not run, or no
@@ -390,6 +394,7 @@ pub fn reconstruct_with(
         output: out_dir.to_path_buf(),
         settings: cfg.clone(),
         edge_maps: scene.edge_origin,
+        edge_reason: scene.edge_reason.clone(),
         skipped_views: scene.skipped.clone(),
         view_consistency: consistency,
         capture: scene.capture,

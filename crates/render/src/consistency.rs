@@ -558,6 +558,7 @@ mod tests {
             layout: Layout::NerfBlender,
             views,
             edge_origin: nef_data::EdgeOrigin::Files,
+            edge_reason: "made in memory".into(),
             bounds: Aabb::cube(-0.1, 1.1).unwrap(),
             near: 2.0,
             far: 6.0,

@@ -61,6 +61,7 @@ pub fn wire_cube_scene(n_views: usize, size: u32) -> Result<Scene, RenderError> 
         layout: Layout::NerfBlender,
         views,
         edge_origin: nef_data::EdgeOrigin::Files,
+        edge_reason: "made in memory".into(),
         bounds: Aabb::cube(-0.1, 1.1).map_err(nef_data::DataError::from)?,
         near: 2.0,
         far: 6.0,

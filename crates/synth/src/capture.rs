@@ -379,6 +379,16 @@ mod tests {
             };
             assert_eq!(loaded.layout, want_layout);
             assert_eq!(loaded.edge_origin, EdgeOrigin::DetectedPhoto);
+            let why = if layout == CaptureLayout::Neus {
+                "object masks"
+            } else {
+                "opaque photographs"
+            };
+            assert!(
+                loaded.edge_reason.contains(why),
+                "{binary}: {}",
+                loaded.edge_reason
+            );
             // Each view's colour image reads again, at full size, as the loader read it
             // (undistorted, masked): the previews draw on it.
             for v in &loaded.views {
