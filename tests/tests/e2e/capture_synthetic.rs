@@ -99,7 +99,11 @@ fn a_neus_capture_with_masks_reconstructs_in_its_own_frame() {
     let out = d.path().join("out");
     let report = reconstruct(&capture, &out, &cfg, &mut |_| {}).unwrap();
     assert_eq!(report.edge_maps, nef_data::EdgeOrigin::DetectedPhoto);
-    assert!(report.edge_reason.contains("object masks"), "{}", report.edge_reason);
+    assert!(
+        report.edge_reason.contains("object masks"),
+        "{}",
+        report.edge_reason
+    );
     assert!(report.capture.is_some());
     let vc = report
         .view_consistency
