@@ -406,23 +406,25 @@ mod tests {
         }
     }
 
+    /// Distance of pixel `k` of the 64x64 disc image from the disc's centre.
+    fn radius_of(k: usize) -> f32 {
+        let (x, y) = ((k % 64) as f32 + 0.5 - 32.0, (k / 64) as f32 + 0.5 - 32.0);
+        x.hypot(y)
+    }
+
+    /// Edge pixels on the disc's outline (within 1.5 px) and off it.
+    fn outline_counts(e: &[bool]) -> (usize, usize) {
+        let on = (0..e.len())
+            .filter(|&k| e[k] && (radius_of(k) - 12.0).abs() <= 1.5)
+            .count();
+        (on, e.iter().filter(|&&b| b).count() - on)
+    }
+
     #[test]
     fn a_noisy_disc_gives_its_outline_and_nothing_else() {
         for seed in 0..3 {
             let img = disc(0.01, seed);
-            let e = photo_edge_pixels(&img, &PhotoEdgeDetector::default());
-            let (mut on, mut off) = (0, 0);
-            for (k, &b) in e.iter().enumerate() {
-                if !b {
-                    continue;
-                }
-                let (x, y) = ((k % 64) as f32 + 0.5 - 32.0, (k / 64) as f32 + 0.5 - 32.0);
-                if (x.hypot(y) - 12.0).abs() <= 1.5 {
-                    on += 1;
-                } else {
-                    off += 1;
-                }
-            }
+            let (on, off) = outline_counts(&photo_edge_pixels(&img, &PhotoEdgeDetector::default()));
             // The circumference is 75 pixels; one pixel wide, nothing in the noise.
             assert!((60..=110).contains(&on), "seed {seed}: {on} outline pixels");
             assert!(off <= 2, "seed {seed}: {off} pixels off the outline");
@@ -436,19 +438,9 @@ mod tests {
         for seed in 0..3 {
             let mut img = disc(0.01, seed);
             for (k, p) in img.data.iter_mut().enumerate() {
-                let (x, y) = ((k % 64) as f32 + 0.5 - 32.0, (k / 64) as f32 + 0.5 - 32.0);
-                p[3] = if x.hypot(y) < 12.0 { 1.0 } else { 0.0 };
+                p[3] = if radius_of(k) < 12.0 { 1.0 } else { 0.0 };
             }
-            let e = photo_edge_pixels(&img, &PhotoEdgeDetector::default());
-            let (mut on, mut off) = (0, 0);
-            for (k, _) in e.iter().enumerate().filter(|(_, b)| **b) {
-                let (x, y) = ((k % 64) as f32 + 0.5 - 32.0, (k / 64) as f32 + 0.5 - 32.0);
-                if (x.hypot(y) - 12.0).abs() <= 1.5 {
-                    on += 1;
-                } else {
-                    off += 1;
-                }
-            }
+            let (on, off) = outline_counts(&photo_edge_pixels(&img, &PhotoEdgeDetector::default()));
             assert!((60..=110).contains(&on), "seed {seed}: {on} outline pixels");
             assert!(off <= 2, "seed {seed}: {off} pixels off the outline");
         }

@@ -91,7 +91,7 @@ fn write_into(scene: &GeneratedScene, dir: &Path, opts: &CaptureOptions) -> Resu
         && opts.distortion.is_some()
     {
         return Err(SynthError::BadOptions {
-            detail: "projection matrices carry no lens distortion".into(),
+            detail: "projection matrices (and NeuS's world_mat) carry no lens distortion".into(),
         });
     }
     let Some(first) = scene.train_cameras.first() else {

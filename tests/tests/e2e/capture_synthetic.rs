@@ -1,20 +1,51 @@
 //! A photo capture end to end: a nef-synth object as opaque photographs through a lens, a
 //! COLMAP model in a world frame of its own; the curves come back in that frame.
 
+use std::path::Path;
+
 use nef_curves::CurveSet;
 use nef_data::colmap::Distortion;
 use nef_eval::{GroundTruth, Protocols, evaluate_curves};
 use nef_pipeline::{ReconstructReport, reconstruct};
-use nef_synth::{CaptureOptions, RenderOptions, builtin_objects, generate, write_capture};
+use nef_synth::{
+    CaptureOptions, GeneratedScene, RenderOptions, builtin_objects, generate, write_capture,
+};
 
-#[test]
-fn a_colmap_capture_of_photographs_reconstructs_in_its_own_frame() {
-    let d = tempfile::tempdir().unwrap();
+/// The suite's box at 160 px from 24 views.
+fn box_scene(dir: &Path) -> GeneratedScene {
     let spec = builtin_objects()
         .into_iter()
         .find(|o| o.name == "box")
         .unwrap();
-    let scene = generate(&spec, &RenderOptions::small(160, 24), &d.path().join("box")).unwrap();
+    generate(&spec, &RenderOptions::small(160, 24), &dir.join("box")).unwrap()
+}
+
+/// The curves in `out`, mapped back from the capture's frame into the object's, score as
+/// from renders.
+fn assert_box_scores(label: &str, out: &Path, opts: &CaptureOptions, scene: &GeneratedScene) {
+    let curves = CurveSet::read_json(out.join("curves.json")).unwrap();
+    let back = opts.to_capture.inverse();
+    let world = curves.map_points(|p| back.apply(p));
+    let gt = GroundTruth::from_curves(&scene.object.curves);
+    let e = evaluate_curves(&world, &gt, Protocols::Both);
+    let (nef, strict) = (e.nef.unwrap(), e.strict.unwrap());
+    eprintln!(
+        "{label}: {} curves, NEF CD {:.4} F {:.3}; strict acc {:.2} comp {:.2} F@0.01 {:.1}",
+        curves.len(),
+        nef.chamfer,
+        nef.fscore,
+        strict.accuracy,
+        strict.completeness,
+        strict.fscore(0.01).unwrap()
+    );
+    assert!(nef.fscore > 0.95, "NEF {nef:?}");
+    assert!(strict.fscore(0.01).unwrap() > 85.0);
+}
+
+#[test]
+fn a_colmap_capture_of_photographs_reconstructs_in_its_own_frame() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = box_scene(d.path());
     let opts = CaptureOptions {
         layout: nef_synth::CaptureLayout::ColmapBinary,
         distortion: Some(Distortion {
@@ -49,23 +80,7 @@ fn a_colmap_capture_of_photographs_reconstructs_in_its_own_frame() {
         assert_ne!(photo.as_raw(), view.as_raw());
     }
     // Back in the object's own frame the box's edges score as from renders.
-    let curves = CurveSet::read_json(out.join("curves.json")).unwrap();
-    let back = opts.to_capture.inverse();
-    let world = curves.map_points(|p| back.apply(p));
-    let gt = GroundTruth::from_curves(&scene.object.curves);
-    let e = evaluate_curves(&world, &gt, Protocols::Both);
-    let (nef, strict) = (e.nef.unwrap(), e.strict.unwrap());
-    eprintln!(
-        "box capture: {} curves, NEF CD {:.4} F {:.3}; strict acc {:.2} comp {:.2} F@0.01 {:.1}",
-        curves.len(),
-        nef.chamfer,
-        nef.fscore,
-        strict.accuracy,
-        strict.completeness,
-        strict.fscore(0.01).unwrap()
-    );
-    assert!(nef.fscore > 0.95, "NEF {nef:?}");
-    assert!(strict.fscore(0.01).unwrap() > 85.0);
+    assert_box_scores("box capture", &out, &opts, &scene);
     // The points are in the capture's frame too.
     let cloud = nef_cloud::read_ply(out.join("points.ply"), nef_cloud::Frame::World).unwrap();
     let grow = 0.1 * (frame.roi.max - frame.roi.min).max();
@@ -84,11 +99,7 @@ fn a_colmap_capture_of_photographs_reconstructs_in_its_own_frame() {
 #[test]
 fn a_neus_capture_with_masks_reconstructs_in_its_own_frame() {
     let d = tempfile::tempdir().unwrap();
-    let spec = builtin_objects()
-        .into_iter()
-        .find(|o| o.name == "box")
-        .unwrap();
-    let scene = generate(&spec, &RenderOptions::small(160, 24), &d.path().join("box")).unwrap();
+    let scene = box_scene(d.path());
     let opts = CaptureOptions {
         layout: nef_synth::CaptureLayout::Neus,
         ..CaptureOptions::default()
@@ -110,21 +121,5 @@ fn a_neus_capture_with_masks_reconstructs_in_its_own_frame() {
         .as_ref()
         .expect("the masks reach the test");
     assert_eq!(vc.masked_views, 24);
-    let curves = CurveSet::read_json(out.join("curves.json")).unwrap();
-    let back = opts.to_capture.inverse();
-    let world = curves.map_points(|p| back.apply(p));
-    let gt = GroundTruth::from_curves(&scene.object.curves);
-    let e = evaluate_curves(&world, &gt, Protocols::Both);
-    let (nef, strict) = (e.nef.unwrap(), e.strict.unwrap());
-    eprintln!(
-        "box NeuS capture: {} curves, NEF CD {:.4} F {:.3}; strict acc {:.2} comp {:.2} F@0.01 {:.1}",
-        curves.len(),
-        nef.chamfer,
-        nef.fscore,
-        strict.accuracy,
-        strict.completeness,
-        strict.fscore(0.01).unwrap()
-    );
-    assert!(nef.fscore > 0.95, "NEF {nef:?}");
-    assert!(strict.fscore(0.01).unwrap() > 85.0);
+    assert_box_scores("box NeuS capture", &out, &opts, &scene);
 }
