@@ -34,11 +34,32 @@ pub struct ReconstructArgs {
     /// silhouettes of curved faces from renders with masks.
     #[arg(long)]
     pub no_view_consistency: bool,
+    /// Edges from geometry: train a radiance field on the photographs first and take its
+    /// depth and normal discontinuities at every view as edge maps, added to the 2D edges
+    /// (`merge`) or instead of them (`only`). Adds a few minutes.
+    #[arg(long, value_enum, value_name = "MODE")]
+    pub geometry_edges: Option<GeometryArg>,
+    /// With `--geometry-edges`: do not give views without masks the field's opacity as
+    /// their mask (the view-consistency test then skips photographs without masks).
+    #[arg(long)]
+    pub no_geometry_masks: bool,
+    /// Radiance steps of `--geometry-edges`.
+    #[arg(long, value_name = "N", default_value_t = nef_pipeline::GeometryEdges::default().steps)]
+    pub geometry_steps: usize,
     /// Frame of the curves and points of a capture in its own frame (COLMAP, projection
     /// matrices): the
     /// capture's (default) or the normalised one the field was trained in.
     #[arg(long, value_enum, default_value_t = FrameArg::Capture)]
     pub frame: FrameArg,
+}
+
+/// `--geometry-edges`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum GeometryArg {
+    /// The geometric edges added to the 2D edge maps.
+    Merge,
+    /// The geometric edges alone.
+    Only,
 }
 
 /// `--frame`.
@@ -60,6 +81,13 @@ pub(crate) fn config(args: &ReconstructArgs) -> Result<ReconstructConfig> {
         gt_dir: args.gt.clone(),
         evaluate: !args.no_eval,
         view_consistency: (!args.no_view_consistency).then(nef_render::ViewConsistency::default),
+        geometry_edges: args.geometry_edges.map(|m| nef_pipeline::GeometryEdges {
+            merge: m == GeometryArg::Merge,
+            masks: !args.no_geometry_masks,
+            steps: args.geometry_steps,
+            seed: args.run.training.seed,
+            ..nef_pipeline::GeometryEdges::default()
+        }),
         keep_field: args.keep_field,
         strict: args.run.scene.strict,
         resume: args.run.resume,

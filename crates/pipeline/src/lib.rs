@@ -2,6 +2,7 @@
 #![warn(missing_docs)]
 
 pub mod density_edges;
+pub mod geometry_edges;
 mod preview;
 pub mod radiance;
 
@@ -18,6 +19,7 @@ use nef_points::{ExtractConfig, ExtractStats, Extraction};
 use nef_render::{ConsistencyReport, SilhouetteFilter, TrainConfig, TrainSummary, ViewConsistency};
 use serde::{Deserialize, Serialize};
 
+pub use geometry_edges::{GeometryEdges, GeometryEdgesReport};
 pub use preview::{draw_curves_on_white, draw_curves_over_photo, draw_curves_over_view};
 
 /// Errors of the pipeline; each wraps the failing stage's own error, which says what failed
@@ -96,7 +98,8 @@ fn is_output_name(name: &str) -> bool {
             | "field.nef"
             | "train.json"
             | "report.json"
-    ) || (name.starts_with("preview_") && name.ends_with(".png"))
+    ) || ((name.starts_with("preview_") || name.starts_with("geometry_normals_"))
+        && name.ends_with(".png"))
 }
 
 /// Settings of a reconstruction. `Default` is the best setting we know. It is written into
@@ -114,6 +117,11 @@ pub struct ReconstructConfig {
     pub train: TrainConfig,
     /// Point extraction.
     pub extract: ExtractConfig,
+    /// Edge maps from geometry: a radiance field trained on the photographs first, its depth
+    /// and normal discontinuities at every view as edges (with the photograph edges, or
+    /// alone); `None`: the 2D edge maps of `edges` alone.
+    #[serde(default)]
+    pub geometry_edges: Option<GeometryEdges>,
     /// Before training, clears the targets of outline edge pixels that are edges in few of
     /// the views that see their point (silhouettes of curved faces; needs object masks);
     /// `None` trains on the edge maps as they are.
@@ -154,6 +162,7 @@ impl Default for ReconstructConfig {
             field: FieldKind::Voxel,
             train: TrainConfig::voxel(),
             extract: ExtractConfig::default(),
+            geometry_edges: None,
             view_consistency: Some(ViewConsistency::default()),
             silhouette_filter: Some(SilhouetteFilter::default()),
             fit: FitConfig::default(),
@@ -281,6 +290,9 @@ pub struct ReconstructReport {
     /// masks).
     #[serde(default)]
     pub view_consistency: Option<ConsistencyReport>,
+    /// The radiance field behind the geometric edge maps (`None`: not asked for).
+    #[serde(default)]
+    pub geometry_edges: Option<GeometryEdgesReport>,
     /// For a capture in its own frame: its region of interest and the map into the
     /// training frame (`null` when the scene's frame is the training frame).
     #[serde(default)]
@@ -347,10 +359,10 @@ pub fn reconstruct_with(
         progress,
         seconds: StageSeconds::default(),
     };
-    let (scene, consistency) = run.stage(
+    let (scene, consistency, geometry, geometry_previews) = run.stage(
         Stage::Load,
         format!("loading {}", scene_dir.display()),
-        |_| load(scene_dir, cfg),
+        |p| load(scene_dir, cfg, p),
     )?;
     // From here on a failed or killed run can be resumed from its training state.
     staging.keep_on_failure(true);
@@ -383,6 +395,9 @@ pub fn reconstruct_with(
     )?;
     drop(out_points);
     run.stage(Stage::Write, "writing curves and previews".into(), |_| {
+        for (k, img) in geometry_previews.iter().enumerate() {
+            save_png(img, &staging.path(&format!("geometry_normals_{k}.png")))?;
+        }
         write_outputs(&scene, &curves, &out_curves, cfg, &staging)
     })?;
     let kinds = curves.count_by_kind();
@@ -397,6 +412,7 @@ pub fn reconstruct_with(
         edge_reason: scene.edge_reason.clone(),
         skipped_views: scene.skipped.clone(),
         view_consistency: consistency,
+        geometry_edges: geometry,
         capture: scene.capture,
         resumed,
         seconds,
@@ -463,11 +479,22 @@ impl Stages<'_> {
 }
 
 /// Load: the views at the training resolution (with masks when the view-consistency test or
-/// the silhouette filter uses them), then the view-consistency test.
+/// the silhouette filter uses them), the geometric edge maps when asked for (with their
+/// previews), then the view-consistency test.
+#[allow(clippy::type_complexity)]
 fn load(
     scene_dir: &Path,
     cfg: &ReconstructConfig,
-) -> Result<(Scene, Option<ConsistencyReport>), PipelineError> {
+    progress: &mut dyn FnMut(f64, String),
+) -> Result<
+    (
+        Scene,
+        Option<ConsistencyReport>,
+        Option<GeometryEdgesReport>,
+        Vec<image::RgbImage>,
+    ),
+    PipelineError,
+> {
     let mut scene = nef_data::load_scene(
         scene_dir,
         &LoadOptions {
@@ -475,12 +502,38 @@ fn load(
             edges: cfg.edges,
             load_alpha: cfg.view_consistency.is_some()
                 || cfg.silhouette_filter.is_some_and(|f| f.uses_masks()),
+            load_rgb: cfg.geometry_edges.is_some(),
             strict: cfg.strict,
             bbox: cfg.bbox,
             ..LoadOptions::default()
         },
     )?;
     scene.require_views(MIN_VIEWS)?;
+    let (geometry, previews) = match &cfg.geometry_edges {
+        Some(g) => {
+            let views = preview_views(scene.views.len(), cfg.previews);
+            let (r, previews) =
+                geometry_edges::apply_geometry_edges(&mut scene, g, &views, progress)?;
+            tracing::info!(
+                train_seconds = r.train_seconds,
+                psnr = r.train_psnr,
+                edge_fraction = r.edge_fraction,
+                "geometric edge maps from a radiance field ({:.1} dB)",
+                r.train_psnr
+            );
+            scene.edge_reason = format!(
+                "{}; {} the depth and normal edges of a radiance field trained on them",
+                scene.edge_reason,
+                if g.merge { "with" } else { "replaced by" }
+            );
+            // The colour images were for the radiance field only.
+            for v in &mut scene.views {
+                v.rgb = None;
+            }
+            (Some(r), previews)
+        }
+        None => (None, Vec::new()),
+    };
     let report = cfg.view_consistency.and_then(|c| c.apply(&mut scene));
     if let Some(r) = &report {
         tracing::info!(
@@ -493,7 +546,13 @@ fn load(
             r.tested
         );
     }
-    Ok((scene, report))
+    Ok((scene, report, geometry, previews))
+}
+
+/// The views the previews are drawn over: `n` spread evenly over `len`.
+fn preview_views(len: usize, n: usize) -> Vec<usize> {
+    let n = n.min(len);
+    (0..n).map(|k| k * len / n.max(1)).collect()
 }
 
 /// Train: the field of `cfg.field` over the scene box; writes `train.json` (and `field.nef`
@@ -687,8 +746,8 @@ fn write_outputs(
         .write_json(staging.path("curves.bezier.json"))?;
     out_curves.write_obj(staging.path("curves.obj"), 100)?;
     let n = cfg.previews.min(scene.views.len());
-    for k in 0..n {
-        let v = &scene.views[k * scene.views.len() / n.max(1)];
+    for (k, &i) in preview_views(scene.views.len(), n).iter().enumerate() {
+        let v = &scene.views[i];
         let img = draw_curves_over_view(&v.camera, &v.edge, curves);
         save_png(&img, &staging.path(&format!("preview_view_{k}.png")))?;
         // Photographs: the curves over the photograph too (read again, as the loader read

@@ -166,6 +166,7 @@ pub fn radiance_recipe(scene: &RadianceScene, edge_reg: bool, seed: u64) -> Radi
         occupancy_from: Some(0.12),
         occupancy_min_sigma: 0.0,
         seed,
+        view_background: None,
     }
 }
 

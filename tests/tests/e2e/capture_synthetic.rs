@@ -123,3 +123,84 @@ fn a_neus_capture_with_masks_reconstructs_in_its_own_frame() {
     assert_eq!(vc.masked_views, 24);
     assert_box_scores("box NeuS capture", &out, &opts, &scene);
 }
+
+/// Edges from geometry on opaque photographs (`--geometry-edges merge`): a radiance field
+/// trained on them first gives every view an object mask (its opacity) whose coverage is
+/// the box's, so the view-consistency test runs without masks in the capture, and its depth
+/// and normal edges join the photograph edges.
+#[test]
+fn geometric_edge_maps_give_photographs_masks_and_edges() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = box_scene(d.path());
+    let opts = CaptureOptions {
+        layout: nef_synth::CaptureLayout::ColmapText,
+        ..CaptureOptions::default()
+    };
+    let capture = d.path().join("capture");
+    write_capture(&scene, &capture, &opts).unwrap();
+    let mut cfg = crate::reconstruct_synthetic::small_config();
+    cfg.geometry_edges = Some(nef_pipeline::GeometryEdges {
+        resolution: 65,
+        steps: 600,
+        ..nef_pipeline::GeometryEdges::default()
+    });
+    let out = d.path().join("out");
+    let report = reconstruct(&capture, &out, &cfg, &mut |_| {}).unwrap();
+    let g = report
+        .geometry_edges
+        .as_ref()
+        .expect("the geometric edge maps ran");
+    eprintln!("{g:?}");
+    assert_eq!(g.masked_views, 24);
+    // The field's surface covers what the box covers in the renders' alpha (haze would add
+    // to it, holes take from it).
+    let renders = nef_data::load_scene(
+        &scene.dir,
+        &nef_data::LoadOptions {
+            resolution: None,
+            load_alpha: true,
+            ..nef_data::LoadOptions::default()
+        },
+    )
+    .unwrap();
+    let (covered, pixels) = renders.views.iter().fold((0, 0), |(c, n), v| {
+        let a = v.alpha.as_ref().expect("renders have alpha");
+        (
+            c + a.data.iter().filter(|&&x| x > 0.5).count(),
+            n + a.data.len(),
+        )
+    });
+    let coverage = covered as f64 / pixels as f64;
+    assert!(
+        (g.surface_fraction - coverage).abs() < 0.25 * coverage,
+        "surface {} against the renders' {coverage}",
+        g.surface_fraction
+    );
+    assert!(g.edge_fraction > 0.002 && g.edge_fraction < 0.05, "{g:?}");
+    assert!(g.train_psnr > 22.0, "{g:?}");
+    assert!(
+        report.edge_reason.contains("radiance field"),
+        "{}",
+        report.edge_reason
+    );
+    let vc = report
+        .view_consistency
+        .as_ref()
+        .expect("the field's masks reach the view-consistency test");
+    assert_eq!(vc.masked_views, 24);
+    let normals = image::open(out.join("geometry_normals_0.png")).unwrap();
+    assert_eq!(normals.width(), 3 * 160);
+    // The geometric edges do not help yet (docs/benchmarks.md): the curves exist and are
+    // printed, but only the path's own outputs are checked here.
+    let curves = CurveSet::read_json(out.join("curves.json")).unwrap();
+    assert!(!curves.is_empty());
+    eprintln!(
+        "box capture, geometric edges: {} curves, report {:?}",
+        curves.len(),
+        report
+            .metrics
+            .as_ref()
+            .and_then(|m| m.nef.as_ref())
+            .map(|n| n.fscore)
+    );
+}

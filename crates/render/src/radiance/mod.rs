@@ -15,7 +15,8 @@ mod train;
 
 pub use train::{
     EdgeRegConfig, RadianceLossRecord, RadianceTrainConfig, RadianceTrainReport, TrainImage,
-    edge_free_mask, render_settings, train_radiance,
+    ViewBackgrounds, edge_free_mask, render_settings, train_radiance,
+    train_radiance_with_backgrounds,
 };
 
 use nef_field::{RadianceField, RadianceGrad, RadianceSample, RadianceTape, TouchMask};
@@ -79,6 +80,10 @@ pub struct RayOutput {
     pub near_density: f32,
     /// Samples evaluated.
     pub samples: u32,
+    /// Ray parameter where the opacity reaches one half (within its sample's interval, the
+    /// density taken as constant), `t_far` where it never does: the surface, sharper than
+    /// the expected `depth` behind haze. Not differentiated.
+    pub surface_depth: f32,
 }
 
 /// The gradient of a loss with respect to a [`RayOutput`].
@@ -175,12 +180,14 @@ pub fn march_forward<F: RadianceField>(
     if !(dir_len > 0.0) || !(ray.t_far > ray.t_near) {
         out.rgb = settings.background;
         out.depth = ray.t_far;
+        out.surface_depth = ray.t_far;
         s.last = out;
         return out;
     }
     let dt = settings.step / dir_len;
     let n = ((ray.t_far - ray.t_near) / dt).ceil().max(1.0) as usize;
     let mut trans = 1.0f32;
+    let mut surface = None;
     let mut i = 0;
     while i < n && trans >= settings.min_transmittance {
         s.positions.clear();
@@ -226,6 +233,11 @@ pub fn march_forward<F: RadianceField>(
             s.t.push(t);
             s.alpha.push(alpha);
             s.trans.push(trans);
+            if surface.is_none() && trans * (1.0 - alpha) <= 0.5 {
+                // trans exp(-sigma dir_len s) = 1/2 at s from the interval's start.
+                let s_half = (2.0 * trans).ln() / (smp.sigma * dir_len).max(1e-12);
+                surface = Some(t - (jitter * dt) + s_half.clamp(0.0, dt));
+            }
             trans *= 1.0 - alpha;
         }
     }
@@ -233,10 +245,22 @@ pub fn march_forward<F: RadianceField>(
         out.rgb[a] += trans * settings.background[a];
     }
     out.depth += trans * ray.t_far;
+    out.surface_depth = surface.unwrap_or(ray.t_far);
     out.opacity = 1.0 - trans;
     out.samples = s.out.len() as u32;
     s.last = out;
     out
+}
+
+impl<T> RayScratch<T> {
+    /// Adds `shift` to the last march's colour: a background of the ray's own behind the
+    /// field, `T (b - background)`, so that [`march_backward`] differentiates the colour
+    /// with that background.
+    pub fn shift_color(&mut self, shift: [f32; 3]) {
+        for a in 0..3 {
+            self.last.rgb[a] += shift[a];
+        }
+    }
 }
 
 /// Accumulates into `grad` the gradient of a loss with respect to the field's parameters,
@@ -413,6 +437,54 @@ mod tests {
         assert!(checked > 200, "{checked}");
         let rel = (err2 / norm2).sqrt();
         assert!(rel < 1e-2, "relative L2 error {rel}");
+    }
+
+    #[test]
+    fn the_surface_depth_is_where_the_opacity_reaches_one_half() {
+        let config = RadianceGridConfig {
+            resolution: [4, 4, 4],
+            min: [-1.0; 3],
+            max: [1.0; 3],
+            init_density: 1.0,
+            init_color: 0.0,
+        };
+        let field = RadianceGrid::new(config).unwrap();
+        let mut out = [RadianceSample::default()];
+        let mut tape = Default::default();
+        field.forward(&[[0.0; 3]], &[[0.0, 0.0, 1.0]], false, &mut out, &mut tape);
+        let sigma = out[0].sigma;
+        let ray = RadianceRay {
+            origin: [0.1, -0.2, -1.0],
+            dir: [0.0, 0.0, 2.0],
+            t_near: 0.0,
+            t_far: 1.0,
+        };
+        let settings = MarchSettings {
+            step: 0.05,
+            min_transmittance: 1e-4,
+            background: [0.0; 3],
+            chunk: 16,
+            near_t: 0.0,
+        };
+        let mut scratch = RayScratch::default();
+        for jitter in [0.1, 0.5, 0.9] {
+            let o = march_forward(&field, &ray, &settings, None, jitter, false, &mut scratch);
+            // exp(-sigma |d| t) = 1/2.
+            let want = std::f32::consts::LN_2 / (sigma * 2.0);
+            assert!(want < 1.0 && o.opacity > 0.5, "{o:?}");
+            assert!(
+                (o.surface_depth - want).abs() < 1e-4,
+                "{} vs {want}",
+                o.surface_depth
+            );
+        }
+        // Never reaching one half: the far end.
+        let short = RadianceRay {
+            t_far: 0.1 * std::f32::consts::LN_2 / (sigma * 2.0),
+            ..ray
+        };
+        let o = march_forward(&field, &short, &settings, None, 0.5, false, &mut scratch);
+        assert_eq!(o.surface_depth, short.t_far);
     }
 
     #[test]

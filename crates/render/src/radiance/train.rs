@@ -110,6 +110,56 @@ pub struct RadianceTrainConfig {
     pub occupancy_min_sigma: f32,
     /// Seed of the patch draws and the sample jitter.
     pub seed: u64,
+    /// A background of its own behind each observed view: a bilinear grid of this many
+    /// vertices a side, learnt with the field (photographs of an object over a background
+    /// outside the field's box, which no 3D field can explain from every view); `None`: the
+    /// constant `background`.
+    #[serde(default)]
+    pub view_background: Option<u32>,
+}
+
+/// A per-view background: `side x side` colour vertices over the image, bilinear between
+/// them, vertex `(i, j)` at pixel `(i / (side - 1) * width, j / (side - 1) * height)`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ViewBackgrounds {
+    /// Vertices a side (at least 2).
+    pub side: u32,
+    /// Per view, `side * side` colours, row-major.
+    pub colors: Vec<Vec<[f32; 3]>>,
+}
+
+impl ViewBackgrounds {
+    /// The 4 vertices (flat index within a view) and bilinear weights at pixel centre
+    /// `(x + 0.5, y + 0.5)` of a `width x height` image.
+    pub fn weights(side: u32, width: u32, height: u32, x: u32, y: u32) -> [(usize, f32); 4] {
+        let s = side.max(2) as usize;
+        let at = |p: u32, n: u32| {
+            let f =
+                ((p as f32 + 0.5) / n.max(1) as f32 * (s - 1) as f32).clamp(0.0, (s - 1) as f32);
+            let i = (f.floor() as usize).min(s - 2);
+            (i, f - i as f32)
+        };
+        let (i, fx) = at(x, width);
+        let (j, fy) = at(y, height);
+        [
+            (j * s + i, (1.0 - fx) * (1.0 - fy)),
+            (j * s + i + 1, fx * (1.0 - fy)),
+            ((j + 1) * s + i, (1.0 - fx) * fy),
+            ((j + 1) * s + i + 1, fx * fy),
+        ]
+    }
+
+    /// The background colour of view `view` at pixel `(x, y)`.
+    pub fn color(&self, view: usize, width: u32, height: u32, x: u32, y: u32) -> [f32; 3] {
+        let c = &self.colors[view];
+        let mut out = [0.0; 3];
+        for (k, w) in Self::weights(self.side, width, height, x, y) {
+            for a in 0..3 {
+                out[a] += w * c[k][a];
+            }
+        }
+        out
+    }
 }
 
 /// One point of the loss curve.
@@ -191,11 +241,14 @@ struct Worker {
     depth_reg: f64,
     normal_reg: f64,
     samples: u64,
+    /// The per-view backgrounds' gradient (empty without them).
+    bg_grad: Vec<f32>,
 }
 
 impl Worker {
-    fn new(n: usize, seed: u64) -> Self {
+    fn new(n: usize, n_bg: usize, seed: u64) -> Self {
         Self {
+            bg_grad: vec![0.0; n_bg],
             grad: vec![0.0; n],
             touched: TouchMask::new(n),
             scratch: Default::default(),
@@ -298,7 +351,56 @@ pub fn train_radiance(
     cfg: &RadianceTrainConfig,
     progress: &mut dyn FnMut(&Progress),
 ) -> Result<(RadianceGrid, RadianceTrainReport), RenderError> {
+    train_radiance_with_backgrounds(images, cfg, progress).map(|(g, r, _)| (g, r))
+}
+
+/// Each view's background starts as the mean colour of its outermost pixels, everywhere: the
+/// field, not the background, must explain the object from the start.
+fn initial_backgrounds(images: &[TrainImage], side: u32) -> Vec<f32> {
+    let n = (side * side) as usize;
+    let mut out = Vec::with_capacity(images.len() * n * 3);
+    for im in images {
+        let (w, h) = (im.width as usize, im.height as usize);
+        let mut sum = [0.0f64; 3];
+        let mut count = 0usize;
+        for y in 0..h {
+            for x in 0..w {
+                if x == 0 || y == 0 || x + 1 == w || y + 1 == h {
+                    let c = im.rgb[y * w + x];
+                    for a in 0..3 {
+                        sum[a] += f64::from(c[a]);
+                    }
+                    count += 1;
+                }
+            }
+        }
+        let mean = sum.map(|v| (v / count.max(1) as f64) as f32);
+        for _ in 0..n {
+            out.extend_from_slice(&mean);
+        }
+    }
+    out
+}
+
+/// [`train_radiance`], also returning the learnt per-view backgrounds when
+/// `cfg.view_background` asks for them.
+pub fn train_radiance_with_backgrounds(
+    images: &[TrainImage],
+    cfg: &RadianceTrainConfig,
+    progress: &mut dyn FnMut(&Progress),
+) -> Result<(RadianceGrid, RadianceTrainReport, Option<ViewBackgrounds>), RenderError> {
     validate(images, cfg)?;
+    let bg_side = cfg.view_background.map(|s| s.max(2));
+    let mut bg = bg_side.map_or_else(Vec::new, |side| initial_backgrounds(images, side));
+    let mut adam_bg = Adam::new(
+        bg.len(),
+        AdamConfig {
+            lr: 0.01,
+            beta1: 0.9,
+            beta2: 0.99,
+            eps: 1e-8,
+        },
+    );
     let start = Instant::now();
     let levels = cfg.upsample_at.len();
     let res_at = |level: usize| {
@@ -323,6 +425,7 @@ pub fn train_radiance(
         .map(|w| {
             Worker::new(
                 grid.params().len(),
+                bg.len(),
                 cfg.seed ^ (0x9e37_79b9_7f4a_7c15u64.wrapping_mul(w as u64 + 1)),
             )
         })
@@ -392,6 +495,7 @@ pub fn train_radiance(
         let reg_scale = 1.0;
         let field = &grid;
         let occ = occupancy.as_ref();
+        let backgrounds = bg_side.map(|side| (side, bg.as_slice()));
         workers
             .par_iter_mut()
             .zip(patches.par_chunks(per))
@@ -408,6 +512,7 @@ pub fn train_radiance(
                         cfg.occlusion,
                         scale,
                         reg_scale,
+                        backgrounds,
                         w,
                     );
                 }
@@ -426,6 +531,18 @@ pub fn train_radiance(
             grid.add_smoothness_gradient(cfg.smoothness, &mut first.grad, &first.touched);
         }
         adam.step_masked(grid.params_mut(), &mut first.grad, &mut first.touched);
+        if !bg.is_empty() {
+            for w in rest.iter_mut() {
+                for (a, b) in first.bg_grad.iter_mut().zip(&mut w.bg_grad) {
+                    *a += std::mem::take(b);
+                }
+            }
+            adam_bg.step(&mut bg, &first.bg_grad);
+            first.bg_grad.fill(0.0);
+            for c in &mut bg {
+                *c = c.clamp(0.0, 1.0);
+            }
+        }
         let (mut mse, mut dreg, mut nreg, mut samples, mut observed) = (0.0, 0.0, 0.0, 0u64, 0u64);
         for w in &mut workers {
             mse += std::mem::take(&mut w.mse);
@@ -478,7 +595,14 @@ pub fn train_radiance(
         losses,
         config: cfg.clone(),
     };
-    Ok((grid, report))
+    let backgrounds = bg_side.map(|side| ViewBackgrounds {
+        side,
+        colors: bg
+            .chunks_exact((side * side * 3) as usize)
+            .map(|v| v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
+            .collect(),
+    });
+    Ok((grid, report, backgrounds))
 }
 
 /// One patch: march its 4 rays, the losses' gradients, backward into the worker's buffers.
@@ -494,6 +618,7 @@ fn train_patch(
     occlusion: Option<(f32, f32)>,
     scale: f32,
     reg_scale: f32,
+    backgrounds: Option<(u32, &[f32])>,
     w: &mut Worker,
 ) {
     let im = &images[p.view as usize];
@@ -514,6 +639,32 @@ fn train_patch(
         );
         w.samples += u64::from(out[i].samples);
     }
+    // The view's own background behind the field: O += T (b - background), and T b's share
+    // of the colour is what march_backward peels off for the densities.
+    let mut bg_at = [[(0usize, 0.0f32); 4]; 4];
+    if let Some((side, colors)) = backgrounds {
+        let base = p.view as usize * (side * side) as usize;
+        for i in 0..4 {
+            let (x, y) = (p.x + (i % 2) as u32, p.y + (i / 2) as u32);
+            bg_at[i] = ViewBackgrounds::weights(side, im.width, im.height, x, y);
+            let trans = 1.0 - out[i].opacity;
+            let mut b = [0.0f32; 3];
+            for &(k, wk) in &bg_at[i] {
+                for a in 0..3 {
+                    b[a] += wk * colors[(base + k) * 3 + a];
+                }
+            }
+            let shift: [f32; 3] = std::array::from_fn(|a| trans * (b[a] - march.background[a]));
+            w.scratch[i].shift_color(shift);
+            for a in 0..3 {
+                out[i].rgb[a] += shift[a];
+            }
+            for e in &mut bg_at[i] {
+                e.0 += base;
+                e.1 *= trans;
+            }
+        }
+    }
     let gt: [[f32; 3]; 4] = std::array::from_fn(|i| im.rgb[px[i]]);
     let e: [f32; 4] = std::array::from_fn(|i| im.smooth[px[i]]);
     let scale = if im.observed { scale } else { 0.0 };
@@ -529,6 +680,15 @@ fn train_patch(
     }
     w.depth_reg += losses[1];
     w.normal_reg += losses[2];
+    if backgrounds.is_some() {
+        for i in 0..4 {
+            for &(k, wt) in &bg_at[i] {
+                for a in 0..3 {
+                    w.bg_grad[k * 3 + a] += wt * d[i].rgb[a];
+                }
+            }
+        }
+    }
     for i in 0..4 {
         march_backward(field, &d[i], &mut w.scratch[i], &mut w.grad, &mut w.touched);
     }
@@ -705,7 +865,121 @@ mod tests {
             occupancy_from: Some(0.5),
             occupancy_min_sigma: 0.05,
             seed: 1,
+            view_background: None,
         }
+    }
+
+    #[test]
+    fn view_background_gradients_match_finite_differences() {
+        let mut rng = Pcg64Mcg::seed_from_u64(5);
+        let config = RadianceGridConfig {
+            resolution: [5, 4, 6],
+            min: [-1.0; 3],
+            max: [1.0; 3],
+            init_density: 0.0,
+            init_color: 0.0,
+        };
+        let params: Vec<f32> = (0..config.num_params())
+            .map(|i| {
+                if i % 4 == 0 {
+                    rng.random_range(-1.0..2.0)
+                } else {
+                    rng.random_range(-2.0..2.0)
+                }
+            })
+            .collect();
+        let (w, h) = (5u32, 4u32);
+        let mut im = flat_view([0.0; 3]);
+        im.width = w;
+        im.height = h;
+        im.rays = (0..w * h)
+            .map(|p| RadianceRay {
+                origin: [
+                    -0.8 + 0.4 * (p % w) as f32,
+                    -0.7 + 0.4 * (p / w) as f32,
+                    -1.0,
+                ],
+                dir: [0.05, -0.02, 1.0],
+                t_near: 0.0,
+                t_far: 2.0,
+            })
+            .collect();
+        im.rgb = (0..w * h)
+            .map(|_| std::array::from_fn(|_| rng.random_range(0.0..1.0)))
+            .collect();
+        im.smooth = vec![1.0; (w * h) as usize];
+        let images = [im];
+        let side = 3u32;
+        let bg0: Vec<f32> = (0..side * side * 3)
+            .map(|_| rng.random_range(0.0..1.0))
+            .collect();
+        let march = MarchSettings {
+            step: 0.3,
+            min_transmittance: 1e-4,
+            background: [0.2, 0.1, 0.4],
+            chunk: 16,
+            near_t: 0.0,
+        };
+        let patch = Patch {
+            view: 0,
+            x: 2,
+            y: 1,
+        };
+        // The patch's colour loss and the gradients, at given field and background values.
+        let run = |params: &[f32], bg: &[f32]| {
+            let field = RadianceGrid::with_params(config, params.to_vec()).unwrap();
+            let mut wk = Worker::new(params.len(), bg.len(), 9);
+            train_patch(
+                &field,
+                &images,
+                &patch,
+                &march,
+                None,
+                false,
+                None,
+                None,
+                1.0,
+                1.0,
+                Some((side, bg)),
+                &mut wk,
+            );
+            (wk.mse, wk.grad, wk.bg_grad)
+        };
+        let (_, grad, bg_grad) = run(&params, &bg0);
+        assert!(bg_grad.iter().any(|&g| g.abs() > 1e-3), "{bg_grad:?}");
+        let h = 1e-3f32;
+        let fd = |loss_at: &dyn Fn(f32) -> f64, v0: f32| {
+            (loss_at(v0 + h) - loss_at(v0 - h)) / (2.0 * f64::from(h))
+        };
+        for k in 0..bg0.len() {
+            let at = |v: f32| {
+                let mut bg = bg0.clone();
+                bg[k] = v;
+                run(&params, &bg).0
+            };
+            let d = fd(&at, bg0[k]);
+            assert!(
+                (d - f64::from(bg_grad[k])).abs() < 2e-3 * (1.0 + d.abs()),
+                "background {k}: {d} vs {}",
+                bg_grad[k]
+            );
+        }
+        let mut checked = 0;
+        for j in (0..params.len()).filter(|&j| grad[j].abs() > 1e-2) {
+            let at = |v: f32| {
+                let mut p = params.clone();
+                p[j] = v;
+                run(&p, &bg0).0
+            };
+            let d = fd(&at, params[j]);
+            assert!(
+                (d - f64::from(grad[j])).abs() < 1e-2 * (1.0 + d.abs()),
+                "field {j}: {d} vs {}",
+                grad[j]
+            );
+            checked += 1;
+        }
+        assert!(checked > 10, "{checked} field parameters checked");
     }
 
     #[test]
