@@ -135,6 +135,25 @@ mod tests {
             Some(nef_render::ViewConsistency::default())
         );
         assert_eq!(cfg(&["--no-view-consistency"]).view_consistency, None);
+        // Edges from geometry are off unless asked for.
+        assert_eq!(cfg(&[]).geometry_edges, None);
+        let g = cfg(&[
+            "--geometry-edges",
+            "only",
+            "--no-geometry-masks",
+            "--geometry-steps",
+            "10",
+            "--seed",
+            "3",
+        ])
+        .geometry_edges
+        .unwrap();
+        assert!(
+            !g.merge && !g.masks && g.steps == 10 && g.seed == 3,
+            "{g:?}"
+        );
+        let g = cfg(&["--geometry-edges", "merge"]).geometry_edges.unwrap();
+        assert!(g.merge && g.masks, "{g:?}");
     }
 
     #[test]
