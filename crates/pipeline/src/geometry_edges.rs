@@ -355,7 +355,8 @@ pub fn surface_of(
 /// Each pixel's response is the larger of its two axes' differences between the surface
 /// points on either side ([`surface_of`]): the angle between their normals over
 /// `crease_degrees`, the relative jump of their depths over `depth_jump`, and 1 where one
-/// side is surface and the other is not (the outline). A pixel is an edge where its response
+/// side is surface and the other's opacity is below 0.1 (the outline; haze that fades out
+/// over several pixels has none). A pixel is an edge where its response
 /// is at least 1 and not smaller than its two neighbours' along the axis of its response
 /// (thin lines).
 pub fn geometric_edges(
@@ -382,7 +383,9 @@ pub fn geometric_edges(
                 jump.max(crease)
             }
             (None, None) => 0.0,
-            _ => 1.0,
+            // An outline only where the field ends sharply (haze fades over many pixels).
+            _ if out[a].opacity.min(out[b].opacity) < 0.1 => 1.0,
+            _ => 0.0,
         }
     };
     // Response and axis (0: along x, 1: along y).
@@ -491,6 +494,18 @@ mod tests {
             let row: Vec<usize> = (0..20).filter(|&x| e[y * 20 + x] > 0.0).collect();
             assert!(row.iter().all(|&x| x >= 15), "row {y}: {row:?}");
         }
+    }
+
+    #[test]
+    fn haze_that_fades_out_has_no_outline() {
+        // A flat surface whose opacity fades from 0.95 to 0 over 12 pixels.
+        let (mut out, rays) = view(24, 8, |_, _| Some(2.0));
+        for (p, o) in out.iter_mut().enumerate() {
+            let x = (p % 24) as f32;
+            o.opacity = (0.95 - 0.08 * (x - 6.0).max(0.0)).max(0.0);
+        }
+        let e = geometric_edges(&out, &rays, 24, 8, &GeometryEdges::default());
+        assert!(e.iter().all(|&v| v == 0.0), "{e:?}");
     }
 
     #[test]
