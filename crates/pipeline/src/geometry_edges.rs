@@ -9,7 +9,7 @@ use nef_field::RadianceGridConfig;
 use nef_geometry::Camera;
 use nef_render::radiance::{
     RadianceRay, RadianceTrainConfig, RayOutput, TrainImage, render_rays, render_settings,
-    train_radiance_with_backgrounds,
+    train_radiance,
 };
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -125,13 +125,7 @@ fn box_rays(scene: &Scene, cam: &Camera) -> Vec<RadianceRay> {
         .map(|p| {
             let r = cam.ray_at((p % w) as f64 + 0.5, (p / w) as f64 + 0.5);
             let (t0, t1) = scene.bounds.intersect(&r).unwrap_or((0.0, 0.0));
-            let (o, d) = (r.origin.coords, r.dir);
-            RadianceRay {
-                origin: [o.x as f32, o.y as f32, o.z as f32],
-                dir: [d.x as f32, d.y as f32, d.z as f32],
-                t_near: t0.max(0.0) as f32,
-                t_far: t1.max(0.0) as f32,
-            }
+            RadianceRay::segment(r.origin.coords.into(), r.dir.into(), t0, t1)
         })
         .collect()
 }
@@ -157,29 +151,26 @@ pub fn apply_geometry_edges(
             detail: "geometric edge maps need the views' colour images".into(),
         });
     }
-    let rays: Vec<Vec<RadianceRay>> = used
-        .iter()
-        .map(|&i| box_rays(scene, &scene.views[i].camera))
-        .collect();
     // Whole views: the pixels whose rays miss the box pin each view's background, so that
     // it cannot take over the object.
     let images: Vec<TrainImage> = used
         .iter()
-        .zip(&rays)
-        .map(|(&i, rays)| {
-            let rgb = scene.views[i].rgb.as_ref().expect("filtered on rgb");
+        .map(|&i| {
+            let v = &scene.views[i];
+            let rgb = v.rgb.as_ref().expect("filtered on rgb");
+            let rays = box_rays(scene, &v.camera);
             TrainImage {
                 width: rgb.width,
                 height: rgb.height,
-                rays: rays.clone(),
                 rgb: rgb.data.iter().map(|c| [c[0], c[1], c[2]]).collect(),
                 smooth: vec![1.0; rays.len()],
                 observed: true,
+                rays,
             }
         })
         .collect();
     let tc = geometry_recipe(scene, g);
-    let (grid, train, _) = train_radiance_with_backgrounds(&images, &tc, &mut |p| {
+    let (grid, train) = train_radiance(&images, &tc, &mut |p| {
         progress(
             0.9 * p.fraction,
             format!(
@@ -189,7 +180,8 @@ pub fn apply_geometry_edges(
             ),
         );
     })?;
-    drop(images);
+    // The rays again for the renders; the colours are not needed any more.
+    let rays: Vec<Vec<RadianceRay>> = images.into_iter().map(|im| im.rays).collect();
     let train_seconds = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
     let march = render_settings(&tc);

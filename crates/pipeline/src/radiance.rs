@@ -282,12 +282,7 @@ pub fn camera_rays(frame: &RadianceFrame, cam: &Camera) -> Vec<RadianceRay> {
                     } else {
                         (0.0, 0.0)
                     };
-                    RadianceRay {
-                        origin: [o.x as f32, o.y as f32, o.z as f32],
-                        dir: [d.x as f32, d.y as f32, d.z as f32],
-                        t_near: t0.max(0.0) as f32,
-                        t_far: t1.max(0.0) as f32,
-                    }
+                    RadianceRay::segment(o.into(), d.into(), t0, t1)
                 }
             }
         })

@@ -15,13 +15,25 @@ mod train;
 
 pub use train::{
     EdgeRegConfig, RadianceLossRecord, RadianceTrainConfig, RadianceTrainReport, TrainImage,
-    ViewBackgrounds, edge_free_mask, render_settings, train_radiance,
-    train_radiance_with_backgrounds,
+    edge_free_mask, render_settings, train_radiance,
 };
 
 use nef_field::{RadianceField, RadianceGrad, RadianceSample, RadianceTape, TouchMask};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+
+impl RadianceRay {
+    /// The segment `[t_near, t_far]` (clamped to the camera's side) of the ray `origin + t
+    /// dir`, in single precision.
+    pub fn segment(origin: [f64; 3], dir: [f64; 3], t_near: f64, t_far: f64) -> Self {
+        Self {
+            origin: origin.map(|v| v as f32),
+            dir: dir.map(|v| v as f32),
+            t_near: t_near.max(0.0) as f32,
+            t_far: t_far.max(0.0) as f32,
+        }
+    }
+}
 
 /// A ray in the training frame.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]

@@ -118,48 +118,25 @@ pub struct RadianceTrainConfig {
     pub view_background: Option<u32>,
 }
 
-/// A per-view background: `side x side` colour vertices over the image, bilinear between
-/// them, vertex `(i, j)` at pixel `(i / (side - 1) * width, j / (side - 1) * height)`.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ViewBackgrounds {
-    /// Vertices a side (at least 2).
-    pub side: u32,
-    /// Per view, `side * side` colours, row-major.
-    pub colors: Vec<Vec<[f32; 3]>>,
-}
-
-impl ViewBackgrounds {
-    /// The 4 vertices (flat index within a view) and bilinear weights at pixel centre
-    /// `(x + 0.5, y + 0.5)` of a `width x height` image.
-    pub fn weights(side: u32, width: u32, height: u32, x: u32, y: u32) -> [(usize, f32); 4] {
-        let s = side.max(2) as usize;
-        let at = |p: u32, n: u32| {
-            let f =
-                ((p as f32 + 0.5) / n.max(1) as f32 * (s - 1) as f32).clamp(0.0, (s - 1) as f32);
-            let i = (f.floor() as usize).min(s - 2);
-            (i, f - i as f32)
-        };
-        let (i, fx) = at(x, width);
-        let (j, fy) = at(y, height);
-        [
-            (j * s + i, (1.0 - fx) * (1.0 - fy)),
-            (j * s + i + 1, fx * (1.0 - fy)),
-            ((j + 1) * s + i, (1.0 - fx) * fy),
-            ((j + 1) * s + i + 1, fx * fy),
-        ]
-    }
-
-    /// The background colour of view `view` at pixel `(x, y)`.
-    pub fn color(&self, view: usize, width: u32, height: u32, x: u32, y: u32) -> [f32; 3] {
-        let c = &self.colors[view];
-        let mut out = [0.0; 3];
-        for (k, w) in Self::weights(self.side, width, height, x, y) {
-            for a in 0..3 {
-                out[a] += w * c[k][a];
-            }
-        }
-        out
-    }
+/// The 4 vertices (flat index within a view) and bilinear weights of a per-view background
+/// of `side x side` colour vertices over a `width x height` image, at pixel centre
+/// `(x + 0.5, y + 0.5)`; vertex `(i, j)` lies at `(i / (side - 1) * width, j / (side - 1) *
+/// height)`.
+fn background_weights(side: u32, width: u32, height: u32, x: u32, y: u32) -> [(usize, f32); 4] {
+    let s = side.max(2) as usize;
+    let at = |p: u32, n: u32| {
+        let f = ((p as f32 + 0.5) / n.max(1) as f32 * (s - 1) as f32).clamp(0.0, (s - 1) as f32);
+        let i = (f.floor() as usize).min(s - 2);
+        (i, f - i as f32)
+    };
+    let (i, fx) = at(x, width);
+    let (j, fy) = at(y, height);
+    [
+        (j * s + i, (1.0 - fx) * (1.0 - fy)),
+        (j * s + i + 1, fx * (1.0 - fy)),
+        ((j + 1) * s + i, (1.0 - fx) * fy),
+        ((j + 1) * s + i + 1, fx * fy),
+    ]
 }
 
 /// One point of the loss curve.
@@ -345,15 +322,6 @@ fn occupancy_of(grid: &RadianceGrid, min_sigma: f32, march: &MarchSettings) -> O
     }
 }
 
-/// Trains a radiance grid on `images`, calling `progress` every few steps.
-pub fn train_radiance(
-    images: &[TrainImage],
-    cfg: &RadianceTrainConfig,
-    progress: &mut dyn FnMut(&Progress),
-) -> Result<(RadianceGrid, RadianceTrainReport), RenderError> {
-    train_radiance_with_backgrounds(images, cfg, progress).map(|(g, r, _)| (g, r))
-}
-
 /// Each view's background starts as the mean colour of its outermost pixels, everywhere: the
 /// field, not the background, must explain the object from the start.
 fn initial_backgrounds(images: &[TrainImage], side: u32) -> Vec<f32> {
@@ -382,13 +350,13 @@ fn initial_backgrounds(images: &[TrainImage], side: u32) -> Vec<f32> {
     out
 }
 
-/// [`train_radiance`], also returning the learnt per-view backgrounds when
-/// `cfg.view_background` asks for them.
-pub fn train_radiance_with_backgrounds(
+/// Trains a radiance grid on `images` (with a learnt background behind each view when
+/// `cfg.view_background` asks for one), calling `progress` every few steps.
+pub fn train_radiance(
     images: &[TrainImage],
     cfg: &RadianceTrainConfig,
     progress: &mut dyn FnMut(&Progress),
-) -> Result<(RadianceGrid, RadianceTrainReport, Option<ViewBackgrounds>), RenderError> {
+) -> Result<(RadianceGrid, RadianceTrainReport), RenderError> {
     validate(images, cfg)?;
     let bg_side = cfg.view_background.map(|s| s.max(2));
     let mut bg = bg_side.map_or_else(Vec::new, |side| initial_backgrounds(images, side));
@@ -595,14 +563,7 @@ pub fn train_radiance_with_backgrounds(
         losses,
         config: cfg.clone(),
     };
-    let backgrounds = bg_side.map(|side| ViewBackgrounds {
-        side,
-        colors: bg
-            .chunks_exact((side * side * 3) as usize)
-            .map(|v| v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
-            .collect(),
-    });
-    Ok((grid, report, backgrounds))
+    Ok((grid, report))
 }
 
 /// One patch: march its 4 rays, the losses' gradients, backward into the worker's buffers.
@@ -646,7 +607,7 @@ fn train_patch(
         let base = p.view as usize * (side * side) as usize;
         for i in 0..4 {
             let (x, y) = (p.x + (i % 2) as u32, p.y + (i / 2) as u32);
-            bg_at[i] = ViewBackgrounds::weights(side, im.width, im.height, x, y);
+            bg_at[i] = background_weights(side, im.width, im.height, x, y);
             let trans = 1.0 - out[i].opacity;
             let mut b = [0.0f32; 3];
             for &(k, wk) in &bg_at[i] {
