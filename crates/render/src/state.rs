@@ -238,8 +238,10 @@ fn encode_words(values: &[u32], out: &mut Vec<u8>) {
     while i < values.len() {
         let v = values[i];
         let mut j = i + 1;
-        // Long runs (empty space) a block at a time; the same runs as one at a time.
+        // Long runs (empty space) a block at a time; the same runs as one at a time. A
+        // literal (the next word differs) skips the block compare.
         while j + RUN_BLOCK <= values.len()
+            && values[j] == v
             && j - i + RUN_BLOCK <= max
             && values[j..j + RUN_BLOCK] == [v; RUN_BLOCK]
         {
