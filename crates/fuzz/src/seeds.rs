@@ -575,6 +575,7 @@ fn train_state_seed() -> Result<Vec<u8>> {
             max_samples: 32,
             prune_every: 2,
             prune_threshold: 0.01,
+            coarse_steps: false,
         },
         state_path: Some(path.clone()),
         ..nef_render::TrainConfig::voxel()

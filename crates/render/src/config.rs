@@ -70,6 +70,14 @@ pub enum SamplerConfig {
         prune_every: u64,
         /// Cells whose edge density stays below this are pruned.
         prune_threshold: f32,
+        /// While a voxel field is coarser than it ends (coarse-to-fine), march with the step
+        /// times the ratio of its final to its current resolution: the same volume-rendering
+        /// integral, resolved at the field's own cell size, for a fraction of the samples.
+        /// Off in [`TrainConfig::voxel`]: on 00000006 it trains 10 % faster (the first 300
+        /// steps 7.2 s -> 3.0 s) with the same scores, but over the synthetic suite the
+        /// line-only objects' curve recall falls 0.96 -> 0.93 (docs/benchmarks.md).
+        #[serde(default)]
+        coarse_steps: bool,
     },
 }
 
@@ -150,6 +158,7 @@ impl TrainConfig {
                 max_samples: 256,
                 prune_every: 100,
                 prune_threshold: 0.12,
+                coarse_steps: false,
             },
             upsample: vec![(0.15, 128), (0.4, 256)],
             log_every: 10,

@@ -107,15 +107,19 @@ impl Trainable for AnyField {
 pub fn final_num_params<F: Trainable>(field: &F, cfg: &TrainConfig) -> usize {
     match field.spec() {
         FieldSpec::Voxel(c) => {
-            let r = cfg
-                .upsample
-                .iter()
-                .map(|&(_, r)| r)
-                .fold(c.resolution, usize::max);
+            let r = final_resolution(c.resolution, cfg);
             2 * r * r * r
         }
         _ => field.num_params(),
     }
+}
+
+/// The finest resolution a voxel grid of `resolution` reaches under `cfg`'s schedule.
+fn final_resolution(resolution: usize, cfg: &TrainConfig) -> usize {
+    cfg.upsample
+        .iter()
+        .map(|&(_, r)| r)
+        .fold(resolution, usize::max)
 }
 
 /// The scene box as the field configurations take it.
@@ -432,6 +436,7 @@ pub fn train<F: Trainable>(
             break;
         }
         t.upsample_if_due(field, frac)?;
+        t.sync_step(field);
         t.prune_if_due(field);
         let stats = t.step(field, frac)?;
         let secs = before + clock.elapsed().as_secs_f64();
@@ -699,6 +704,27 @@ impl<'a, T: Default + Send> Trainer<'a, T> {
         Ok(())
     }
 
+    /// The march step for the field's current resolution: the configured step, times the
+    /// ratio of the final to the current resolution while a voxel field is coarser than it
+    /// ends and `coarse_steps` is on.
+    fn sync_step<F: Trainable<Tape = T>>(&mut self, field: &F) {
+        if let (
+            AnySampler::Occupancy(s),
+            SamplerConfig::Occupancy {
+                step, coarse_steps, ..
+            },
+        ) = (&mut self.sampler, &self.config.sampler)
+        {
+            s.step = match field.spec() {
+                FieldSpec::Voxel(c) if *coarse_steps => {
+                    let last = final_resolution(c.resolution, self.config);
+                    step * (last as f32 / c.resolution.max(1) as f32).max(1.0)
+                }
+                _ => *step,
+            };
+        }
+    }
+
     /// Clears the occupancy cells the field has left empty, every `prune_every` steps.
     fn prune_if_due<F: Trainable<Tape = T>>(&mut self, field: &F) {
         if let (
@@ -878,6 +904,7 @@ mod tests {
                 max_samples: 128,
                 prune_every: 20,
                 prune_threshold: 0.05,
+                coarse_steps: false,
             },
             upsample: vec![(0.5, 64)],
             log_every: 1,
@@ -919,6 +946,39 @@ mod tests {
         let v: serde_json::Value =
             serde_json::from_slice(&std::fs::read(d.path().join("train.json")).unwrap()).unwrap();
         assert_eq!(v["steps"], 60);
+    }
+
+    /// With `coarse_steps`, the 32^3 half of a 32 -> 64 run marches with twice the step (half
+    /// the samples per ray) and the 64^3 half with the configured one; training still learns.
+    #[test]
+    fn coarse_steps_halve_the_samples_while_the_grid_is_coarse() {
+        let scene = wire_cube_scene(16, 48).unwrap();
+        let plain = small_config();
+        let mut coarse = small_config();
+        if let SamplerConfig::Occupancy { coarse_steps, .. } = &mut coarse.sampler {
+            *coarse_steps = true;
+        }
+        let run = |cfg: &TrainConfig| {
+            let mut f = small_field();
+            train(&scene, &mut f, cfg, |_| {}).unwrap().report
+        };
+        let (p, c) = (run(&plain), run(&coarse));
+        let spr = |r: &TrainReport, step: u64| {
+            r.curve
+                .iter()
+                .find(|e| e.step == step)
+                .map(|e| e.samples_per_ray)
+                .unwrap()
+        };
+        // The same field and occupancy at step 1: the ratio is the steps' ratio.
+        let ratio = spr(&c, 1) / spr(&p, 1);
+        assert!((ratio - 0.5).abs() < 0.05, "samples per ray ratio {ratio}");
+        // After the upsampling at step 30 both march with 0.01 (the grids differ by then, so
+        // only about the same count).
+        let late = spr(&c, 60) / spr(&p, 60);
+        assert!(late > 0.7 && late < 1.4, "late ratio {late}");
+        let (first, last) = (c.curve[0].loss, c.final_loss().unwrap());
+        assert!(last < 0.7 * first, "loss {first} -> {last}");
     }
 
     /// The paper's network (792,962 parameters, hand-written backward) on a short run: its
