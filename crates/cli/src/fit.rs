@@ -41,6 +41,11 @@ pub struct FitArgs {
     /// Seed of the fitter's random choices (the same seed gives the same curves).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// The point spacing, in world units (after --frame): the fitter's unit of length
+    /// (default: the median distance from a point to its nearest neighbour). A larger one
+    /// fits faster and coarser.
+    #[arg(long, value_name = "S")]
+    pub spacing: Option<f64>,
 }
 
 fn parse_frame(s: &str) -> Result<Frame, String> {
@@ -69,6 +74,12 @@ pub fn run(args: &FitArgs, quiet: bool) -> Result<()> {
         FitConfig::default()
     };
     config.seed = args.seed;
+    if let Some(s) = args.spacing {
+        if !(s.is_finite() && s > 0.0) {
+            bail!("--spacing must be a positive distance in world units, not {s}");
+        }
+        config.spacing = Some(s);
+    }
 
     let bar = if args.json || quiet || !std::io::stderr().is_terminal() {
         ProgressBar::hidden()
@@ -170,6 +181,7 @@ mod tests {
             json: true,
             original: false,
             seed: 0,
+            spacing: None,
         }
     }
 
@@ -244,6 +256,20 @@ mod tests {
         assert_eq!(set.len(), 4);
         let text = std::fs::read_to_string(&obj).unwrap();
         assert_eq!(text.lines().filter(|l| l.starts_with("l ")).count(), 4);
+        // A spacing given twice the points' own (0.01) fits the same square.
+        let coarse = dir.path().join("coarse.json");
+        let mut a2 = args(a.points.clone(), coarse.clone());
+        a2.spacing = Some(0.02);
+        run(&a2, true).unwrap();
+        assert_eq!(nef_curves::CurveSet::read_json(&coarse).unwrap().len(), 4);
+        for bad in [0.0, -1.0, f64::NAN] {
+            let none = dir.path().join("none.json");
+            let mut a3 = args(a.points.clone(), none.clone());
+            a3.spacing = Some(bad);
+            let e = run(&a3, true).unwrap_err();
+            assert!(format!("{e:#}").contains("--spacing"), "{e:#}");
+            assert!(!none.exists());
+        }
     }
 
     #[test]
