@@ -191,6 +191,9 @@ pub fn summary(r: &ReconstructReport) -> String {
                 nef_data::RoiSource::Bbox => "--bbox",
                 nef_data::RoiSource::Points => "the sparse points",
                 nef_data::RoiSource::EdgeHull => "the hull of the views' edges",
+                nef_data::RoiSource::EdgeHullInBound =>
+                    "the hull of the views' edges inside the capture's sphere",
+                nef_data::RoiSource::Bound => "the capture's sphere",
             },
             match r.settings.frame {
                 nef_pipeline::OutputFrame::Capture => "capture's",

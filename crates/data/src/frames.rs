@@ -92,7 +92,10 @@ impl Parsed {
             near: 0.0,
             far: 1.0,
             world_to_gt: None,
-            capture: Some(CaptureHint { points }),
+            capture: Some(CaptureHint {
+                points,
+                bound: None,
+            }),
         })
     }
 }
@@ -102,6 +105,9 @@ impl Parsed {
 pub(crate) struct CaptureHint {
     /// Sparse structure-from-motion points (may be empty).
     pub points: Vec<nalgebra::Point3<f64>>,
+    /// A box the capture declares the object to lie in (the cube about NeuS's
+    /// `scale_mat` sphere), in the capture's frame.
+    pub bound: Option<Aabb>,
 }
 
 /// One frame: where its images are and what is known of its camera.

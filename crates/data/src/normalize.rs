@@ -40,6 +40,11 @@ pub enum RoiSource {
     Points,
     /// The edge hull of the views.
     EdgeHull,
+    /// The edge hull of the views, clipped to the box the capture declares (the cube about
+    /// NeuS's `scale_mat` sphere).
+    EdgeHullInBound,
+    /// The box the capture declares, where the edge hull fails or misses it.
+    Bound,
 }
 
 /// How a capture's world frame maps to the training frame.
@@ -57,6 +62,7 @@ pub struct CaptureFrame {
 pub(crate) fn region_of_interest(
     views: &[View],
     points: &[Point3<f64>],
+    bound: Option<&Aabb>,
     bbox: Option<Aabb>,
 ) -> Result<(Aabb, RoiSource), DataError> {
     if let Some(b) = bbox {
@@ -74,7 +80,25 @@ pub(crate) fn region_of_interest(
         let b = Aabb::new(lo - Vector3::repeat(pad), hi + Vector3::repeat(pad))?;
         return Ok((b, RoiSource::Points));
     }
-    Ok((edge_hull(views)?, RoiSource::EdgeHull))
+    let Some(bound) = bound else {
+        return Ok((edge_hull(views)?, RoiSource::EdgeHull));
+    };
+    // The declared box is the capture's own: the edge hull only tightens it (without masks
+    // the background's edges would widen the hull).
+    match edge_hull(views).ok().and_then(|h| clip(&h, bound)) {
+        Some(b) => Ok((b, RoiSource::EdgeHullInBound)),
+        None => Ok((*bound, RoiSource::Bound)),
+    }
+}
+
+/// `a` clipped to `b`; `None` when they do not overlap with a positive extent on every axis.
+fn clip(a: &Aabb, b: &Aabb) -> Option<Aabb> {
+    let lo = a.min.sup(&b.min);
+    let hi = a.max.inf(&b.max);
+    if (0..3).any(|k| hi[k] - lo[k] <= 0.0) {
+        return None;
+    }
+    Aabb::new(lo, hi).ok()
 }
 
 /// The point nearest (least squares) to every camera's optical axis; `None` when the axes
@@ -316,4 +340,25 @@ pub(crate) fn normalise_views(
     }
     let near = near.max(1e-3 * far.max(1.0));
     Ok((s, bounds, near, far.max(near * 1.01)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn clipping_keeps_the_overlap_or_nothing() {
+        let b = |lo: [f64; 3], hi: [f64; 3]| Aabb::new(Point3::from(lo), Point3::from(hi)).unwrap();
+        let bound = b([-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]);
+        let inside = b([-0.5, 0.0, 0.2], [0.5, 0.3, 0.4]);
+        assert_eq!(clip(&inside, &bound), Some(inside));
+        let wide = b([-3.0, -0.5, -0.5], [0.5, 4.0, 0.5]);
+        assert_eq!(
+            clip(&wide, &bound),
+            Some(b([-1.0, -0.5, -0.5], [0.5, 1.0, 0.5]))
+        );
+        // Apart, or touching in a face only: nothing.
+        assert_eq!(clip(&b([2.0, 0.0, 0.0], [3.0, 1.0, 1.0]), &bound), None);
+        assert_eq!(clip(&b([1.0, 0.0, 0.0], [3.0, 1.0, 1.0]), &bound), None);
+    }
 }

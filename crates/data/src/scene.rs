@@ -250,7 +250,8 @@ pub fn load_scene(dir: impl AsRef<Path>, opts: &LoadOptions) -> Result<Scene, Da
     let capture = match &parsed.capture {
         None => None,
         Some(hint) => {
-            let (roi, roi_source) = region_of_interest(&views, &hint.points, opts.bbox)?;
+            let (roi, roi_source) =
+                region_of_interest(&views, &hint.points, hint.bound.as_ref(), opts.bbox)?;
             let (to_train, b, n, f) = normalise_views(&mut views, &roi)?;
             (bounds, near, far) = (b, n, f);
             tracing::info!(

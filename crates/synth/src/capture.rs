@@ -416,7 +416,13 @@ mod tests {
             }
             assert_eq!(loaded.views.len(), 10);
             let capture = loaded.capture.unwrap();
-            assert_eq!(capture.roi_source, RoiSource::EdgeHull);
+            // NeuS declares the object's sphere; the edge hull lies inside it.
+            let source = if neus {
+                RoiSource::EdgeHullInBound
+            } else {
+                RoiSource::EdgeHull
+            };
+            assert_eq!(capture.roi_source, source, "{binary}");
             // Every pixel's ray is the renderer's, carried into the training frame.
             for (view, cam) in loaded.views.iter().zip(&scene.train_cameras) {
                 let pose = capture

@@ -12,8 +12,8 @@
 
 use std::path::Path;
 
-use nalgebra::{Matrix4, Vector3};
-use nef_geometry::{Intrinsics, Similarity};
+use nalgebra::{Matrix4, Point3, Vector3};
+use nef_geometry::{Aabb, Intrinsics, Similarity};
 
 use crate::DataError;
 use crate::colmap::Distortion;
@@ -68,9 +68,28 @@ pub(crate) fn parse(root: &Path, opts: &LoadOptions) -> Result<Parsed, DataError
         .collect();
     let (frames, more) = split_frames(results, opts.strict)?;
     skipped.extend(more);
-    // No sparse points: the region of interest is the views' edge hull, which the masks
-    // make the object's own.
-    Parsed::capture(cam_path, frames, skipped, Vec::new())
+    // No sparse points: the region of interest is the views' edge hull (which the masks
+    // make the object's own), clipped to the cube about `scale_mat`'s sphere.
+    let bound = sphere_bound(specs.iter().filter_map(|s| similarity(&s.scale).ok()));
+    let mut parsed = Parsed::capture(cam_path, frames, skipped, Vec::new())?;
+    if let Some(hint) = &mut parsed.capture {
+        hint.bound = bound;
+    }
+    Ok(parsed)
+}
+
+/// The cube about the unit sphere of NeuS's normalised frame in the capture's frame: the
+/// union over the views' `scale_mat`s (NeuS writes one for all); `None` without any.
+fn sphere_bound(scales: impl Iterator<Item = Similarity>) -> Option<Aabb> {
+    scales
+        .filter_map(|s| {
+            let (c, r) = (s.apply(&Point3::origin()), s.scale);
+            Aabb::new(c - Vector3::repeat(r), c + Vector3::repeat(r)).ok()
+        })
+        .reduce(|a, b| Aabb {
+            min: a.min.inf(&b.min),
+            max: a.max.sup(&b.max),
+        })
 }
 
 /// One view in the capture's world frame.
@@ -249,6 +268,35 @@ mod tests {
         .unwrap();
         let a = scene.views[0].alpha.as_ref().unwrap();
         assert_eq!((a.get(2, 3), a.get(50, 3)), (1.0, 0.0));
+        // The declared bound: the cube about scale_mat's sphere, centre (0.5, 0, 0), radius 2.
+        let bound = p.capture.as_ref().and_then(|h| h.bound).unwrap();
+        let want = Aabb::new(Point3::new(-1.5, -2.0, -2.0), Point3::new(2.5, 2.0, 2.0)).unwrap();
+        assert_eq!(bound, want);
+        // Without --bbox the region of interest stays inside it, whatever the edge hull of
+        // three nearly coincident views makes of their depth.
+        let scene = crate::load_scene(
+            d.path(),
+            &LoadOptions {
+                resolution: None,
+                edges: crate::EdgeMaps::Auto(crate::EdgeDetector::default()),
+                ..LoadOptions::default()
+            },
+        )
+        .unwrap();
+        let c = scene.capture.unwrap();
+        assert!(
+            matches!(
+                c.roi_source,
+                crate::RoiSource::EdgeHullInBound | crate::RoiSource::Bound
+            ),
+            "{:?}",
+            c.roi_source
+        );
+        assert!(
+            (0..3).all(|k| c.roi.min[k] >= want.min[k] - 1e-12 && c.roi.max[k] <= want.max[k] + 1e-12),
+            "{:?}",
+            c.roi
+        );
     }
 
     #[test]
