@@ -5,7 +5,6 @@
 use std::time::Instant;
 
 use nef_data::{EdgeMap, Scene};
-use nef_field::RadianceGridConfig;
 use nef_geometry::Camera;
 use nef_render::radiance::{
     RadianceRay, RadianceTrainConfig, RayOutput, TrainImage, render_rays, render_settings,
@@ -90,29 +89,15 @@ pub fn geometry_recipe(scene: &Scene, g: &GeometryEdges) -> RadianceTrainConfig 
     let resolution =
         [0, 1, 2].map(|a| (((r - 1) as f64 * ext[a] / longest).ceil() as usize).max(8) + 1);
     RadianceTrainConfig {
-        grid: RadianceGridConfig {
-            resolution,
-            min: [lo.x as f32, lo.y as f32, lo.z as f32],
-            max: [hi.x as f32, hi.y as f32, hi.z as f32],
-            init_density: -4.0,
-            init_color: 0.0,
-        },
-        upsample_at: vec![0.1, 0.3],
         steps: g.steps.max(1),
         patches: g.patches.max(1),
-        lr: 0.08,
-        lr_final: 0.008,
-        smoothness: [2e-4, 2e-5],
-        samples_per_voxel: 1.0,
-        min_transmittance: 1e-3,
-        background: [0.0; 3],
-        edge_reg: None,
-        occlusion: None,
-        unseen_fraction: 0.0,
-        occupancy_from: Some(0.12),
-        occupancy_min_sigma: 0.0,
-        seed: g.seed,
         view_background: Some(g.background_side.max(2)),
+        ..crate::radiance::grid_recipe(
+            resolution,
+            [lo.x as f32, lo.y as f32, lo.z as f32],
+            [hi.x as f32, hi.y as f32, hi.z as f32],
+            g.seed,
+        )
     }
 }
 

@@ -359,7 +359,12 @@ pub fn reconstruct_with(
         progress,
         seconds: StageSeconds::default(),
     };
-    let (scene, consistency, geometry, geometry_previews) = run.stage(
+    let Loaded {
+        scene,
+        consistency,
+        geometry,
+        geometry_previews,
+    } = run.stage(
         Stage::Load,
         format!("loading {}", scene_dir.display()),
         |p| load(scene_dir, cfg, p),
@@ -481,20 +486,11 @@ impl Stages<'_> {
 /// Load: the views at the training resolution (with masks when the view-consistency test or
 /// the silhouette filter uses them), the geometric edge maps when asked for (with their
 /// previews), then the view-consistency test.
-#[allow(clippy::type_complexity)]
 fn load(
     scene_dir: &Path,
     cfg: &ReconstructConfig,
     progress: &mut dyn FnMut(f64, String),
-) -> Result<
-    (
-        Scene,
-        Option<ConsistencyReport>,
-        Option<GeometryEdgesReport>,
-        Vec<image::RgbImage>,
-    ),
-    PipelineError,
-> {
+) -> Result<Loaded, PipelineError> {
     let mut scene = nef_data::load_scene(
         scene_dir,
         &LoadOptions {
@@ -546,7 +542,21 @@ fn load(
             r.tested
         );
     }
-    Ok((scene, report, geometry, previews))
+    Ok(Loaded {
+        scene,
+        consistency: report,
+        geometry,
+        geometry_previews: previews,
+    })
+}
+
+/// What the load stage hands on.
+struct Loaded {
+    scene: Scene,
+    consistency: Option<ConsistencyReport>,
+    geometry: Option<GeometryEdgesReport>,
+    /// Normals | opacity | edges panels of the preview views (geometric edges only).
+    geometry_previews: Vec<image::RgbImage>,
 }
 
 /// The views the previews are drawn over: `n` spread evenly over `len`.

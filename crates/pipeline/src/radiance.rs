@@ -141,6 +141,25 @@ pub fn radiance_recipe(scene: &RadianceScene, edge_reg: bool, seed: u64) -> Radi
         }
     };
     RadianceTrainConfig {
+        edge_reg: edge_reg.then_some(EdgeRegConfig {
+            depth_weight: 1.0,
+            ..EdgeRegConfig::default()
+        }),
+        occlusion,
+        ..grid_recipe(resolution, min, max, seed)
+    }
+}
+
+/// The schedule and losses every radiance recipe shares, on a grid of `resolution` vertices
+/// over `[min, max]`: 4000 steps of 1024 patches, coarse to fine, no edge gate, no occlusion
+/// prior, the constant background.
+pub(crate) fn grid_recipe(
+    resolution: [usize; 3],
+    min: [f32; 3],
+    max: [f32; 3],
+    seed: u64,
+) -> RadianceTrainConfig {
+    RadianceTrainConfig {
         grid: RadianceGridConfig {
             resolution,
             min,
@@ -157,11 +176,8 @@ pub fn radiance_recipe(scene: &RadianceScene, edge_reg: bool, seed: u64) -> Radi
         samples_per_voxel: 1.0,
         min_transmittance: 1e-3,
         background: [0.0; 3],
-        edge_reg: edge_reg.then_some(EdgeRegConfig {
-            depth_weight: 1.0,
-            ..EdgeRegConfig::default()
-        }),
-        occlusion,
+        edge_reg: None,
+        occlusion: None,
         unseen_fraction: 0.0,
         occupancy_from: Some(0.12),
         occupancy_min_sigma: 0.0,
