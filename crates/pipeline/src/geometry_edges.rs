@@ -288,13 +288,12 @@ pub fn surface_of(
                 let near = |q: Option<usize>| {
                     let q = q?;
                     let pt = points[q]?;
-                    let jump = (z(q) - z(p)).abs() / z(p).max(1e-6);
-                    (jump <= depth_jump).then_some((pt, jump))
+                    ((z(q) - z(p)).abs() / z(p).max(1e-6) <= depth_jump).then_some(pt)
                 };
                 match (near(before), near(after)) {
-                    (Some((b, _)), Some((a, _))) => Some(std::array::from_fn(|k| a[k] - b[k])),
-                    (Some((b, _)), None) => Some(std::array::from_fn(|k| c[k] - b[k])),
-                    (None, Some((a, _))) => Some(std::array::from_fn(|k| a[k] - c[k])),
+                    (Some(b), Some(a)) => Some(std::array::from_fn(|k| a[k] - b[k])),
+                    (Some(b), None) => Some(std::array::from_fn(|k| c[k] - b[k])),
+                    (None, Some(a)) => Some(std::array::from_fn(|k| a[k] - c[k])),
                     (None, None) => None,
                 }
             };
