@@ -48,18 +48,6 @@ impl KdIndex {
     }
 }
 
-/// Exact nearest neighbours in a fixed point set, fast for queries near the
-/// set: a grid of cells (side `h`) around the points, each holding every
-/// point that can be the nearest one to any position in the cell (those
-/// within `d0 + 2r` of the cell centre, with `d0` the centre's nearest
-/// distance and `r` the cell's half-diagonal). Queries in a cell compare a
-/// handful of points; queries outside the band go to the k-d tree.
-pub(crate) struct NearLookup {
-    inv_cell: f64,
-    cells: HashMap<[i32; 3], (u32, u32), FastHash>,
-    candidates: Vec<u32>,
-}
-
 /// A multiply-shift hasher for small integer keys (the default SipHash is
 /// several times slower and its DoS resistance is not needed here).
 #[derive(Clone, Copy, Default)]
@@ -90,82 +78,367 @@ impl std::hash::Hasher for FastHasher {
     }
 }
 
-impl NearLookup {
-    /// Cells of side `cell` covering every position within `band` of a
-    /// point of `points`.
-    pub(crate) fn new(points: &[P3], tree: &KdIndex, cell: f64, band: f64) -> Self {
-        use rayon::prelude::*;
-        let inv_cell = 1.0 / cell;
-        let reach = (band * inv_cell).ceil() as i32;
-        let mut keys: Vec<[i32; 3]> = Vec::new();
-        {
-            let mut seen: std::collections::HashSet<[i32; 3], FastHash> =
-                std::collections::HashSet::default();
-            for p in points {
-                let k = key(p, inv_cell);
-                for x in -reach..=reach {
-                    for y in -reach..=reach {
-                        for z in -reach..=reach {
-                            let c = [k[0] + x, k[1] + y, k[2] + z];
-                            if seen.insert(c) {
-                                keys.push(c);
-                            }
+/// The answer of a grid's nearest-neighbour query.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum Near {
+    /// The nearest point (index, squared distance), within the limit.
+    Hit(usize, f64),
+    /// No point within the limit (or no points at all).
+    Beyond,
+    /// Not decided within the shells searched: ask a k-d tree.
+    Undecided,
+}
+
+/// The cells of a uniform grid over a box, and the shell search both grids
+/// below share: shell `r` is the cells at Chebyshev distance `r` from the
+/// query's cell, and the search stops once the best distance is below the
+/// distance to the cells not yet searched.
+#[derive(Debug, Default, Clone, Copy, PartialEq)]
+struct CellBox {
+    lo: P3,
+    h: f64,
+    inv: f64,
+    dims: [i32; 3],
+}
+
+impl CellBox {
+    /// Cells of side `cell` over `lo..=hi`, coarsened where that would take
+    /// more than `max_cells` cells.
+    fn new(lo: P3, hi: P3, cell: f64, max_cells: usize) -> Self {
+        let (lo, hi) = if (0..3).all(|a| lo[a].is_finite() && hi[a].is_finite() && lo[a] <= hi[a]) {
+            (lo, hi)
+        } else {
+            ([0.0; 3], [0.0; 3])
+        };
+        let mut h = if cell > 0.0 && cell.is_finite() {
+            cell
+        } else {
+            1.0
+        };
+        let max_cells = max_cells.max(1) as f64;
+        let count = |h: f64| -> f64 {
+            (0..3)
+                .map(|a| ((hi[a] - lo[a]) / h).floor() + 1.0)
+                .product()
+        };
+        while count(h) > max_cells {
+            h *= (count(h) / max_cells).cbrt().max(1.01);
+        }
+        let inv = 1.0 / h;
+        let mut dims = [1; 3];
+        for a in 0..3 {
+            dims[a] = (((hi[a] - lo[a]) * inv) as i32 + 1).max(1);
+        }
+        Self { lo, h, inv, dims }
+    }
+
+    fn len(&self) -> usize {
+        self.dims.iter().map(|&d| d as usize).product()
+    }
+
+    /// The cell of `p`, clamped into the grid (NaN goes to cell 0). After the
+    /// clamp at 0 a truncating cast is a floor, without a libm call.
+    fn cell(&self, p: &P3) -> [i32; 3] {
+        let mut c = [0; 3];
+        for a in 0..3 {
+            let f = ((p[a] - self.lo[a]) * self.inv).max(0.0);
+            c[a] = (f as i32).min(self.dims[a] - 1);
+        }
+        c
+    }
+
+    fn index(&self, c: [i32; 3]) -> usize {
+        ((c[0] as usize * self.dims[1] as usize) + c[1] as usize) * self.dims[2] as usize
+            + c[2] as usize
+    }
+
+    /// The nearest point to `q` within `max_d2` (squared), searching at most
+    /// `max_shell + 1` shells. `scan(x, y, z0, z1, best)` folds the points of
+    /// cells `z0..=z1` of row `(x, y)` into `best` (slot, squared distance).
+    ///
+    /// Exact when every point lies in its cell or is clamped into a border
+    /// cell and `q` is inside the box (clamping onto a box never moves a
+    /// point farther from a position inside it).
+    fn search(
+        &self,
+        q: &P3,
+        max_d2: f64,
+        max_shell: i32,
+        mut scan: impl FnMut(i32, i32, i32, i32, &mut (u32, f64)),
+    ) -> Near {
+        let c = self.cell(q);
+        let d = self.dims;
+        let mut best = (u32::MAX, f64::INFINITY);
+        for r in 0..=max_shell {
+            let (x0, x1) = ((c[0] - r).max(0), (c[0] + r).min(d[0] - 1));
+            let (y0, y1) = ((c[1] - r).max(0), (c[1] + r).min(d[1] - 1));
+            let (z0, z1) = ((c[2] - r).max(0), (c[2] + r).min(d[2] - 1));
+            for x in x0..=x1 {
+                let edge_x = (x - c[0]).abs() == r;
+                for y in y0..=y1 {
+                    if edge_x || (y - c[1]).abs() == r {
+                        scan(x, y, z0, z1, &mut best);
+                    } else {
+                        if c[2] - r >= 0 {
+                            scan(x, y, c[2] - r, c[2] - r, &mut best);
+                        }
+                        if c[2] + r < d[2] {
+                            scan(x, y, c[2] + r, c[2] + r, &mut best);
                         }
                     }
                 }
             }
-        }
-        keys.sort_unstable();
-        let half_diag = 0.5 * cell * 3f64.sqrt();
-        let grid = Grid::new(points, (2.0 * half_diag).max(cell));
-        let lists: Vec<Vec<u32>> = keys
-            .par_iter()
-            .map(|k| {
-                let c = [
-                    (f64::from(k[0]) + 0.5) * cell,
-                    (f64::from(k[1]) + 0.5) * cell,
-                    (f64::from(k[2]) + 0.5) * cell,
-                ];
-                let Some((_, d2)) = tree.nearest(&c) else {
-                    return Vec::new();
-                };
-                let r = d2.sqrt() + 2.0 * half_diag;
-                let mut out = Vec::new();
-                grid.for_each_within(points, &c, r, |i, _| out.push(i as u32));
-                out.sort_unstable();
-                out
-            })
-            .collect();
-        let mut cells = HashMap::with_capacity_and_hasher(keys.len(), FastHash);
-        let mut candidates = Vec::new();
-        for (k, l) in keys.iter().zip(lists) {
-            if l.is_empty() {
-                continue;
+            // The nearest unsearched cell's distance from q; sides where the
+            // searched block reaches the grid's edge have none.
+            let mut bound = f64::INFINITY;
+            for a in 0..3 {
+                if c[a] - r > 0 {
+                    bound = bound.min(q[a] - (self.lo[a] + f64::from(c[a] - r) * self.h));
+                }
+                if c[a] + r < d[a] - 1 {
+                    bound = bound.min(self.lo[a] + f64::from(c[a] + r + 1) * self.h - q[a]);
+                }
             }
-            let a = candidates.len() as u32;
-            candidates.extend_from_slice(&l);
-            cells.insert(*k, (a, candidates.len() as u32));
+            let bound2 = if bound.is_finite() {
+                bound.max(0.0).powi(2)
+            } else {
+                f64::INFINITY
+            };
+            if best.1 <= bound2 || bound2 >= max_d2 {
+                return if best.1 <= max_d2 && best.0 != u32::MAX {
+                    Near::Hit(best.0 as usize, best.1)
+                } else {
+                    Near::Beyond
+                };
+            }
         }
+        Near::Undecided
+    }
+}
+
+/// Folds `pts` (with their input indices `ids`) into `best`.
+#[inline]
+fn scan_points(pts: &[P3], ids: &[u32], q: &P3, best: &mut (u32, f64)) {
+    for (p, &id) in pts.iter().zip(ids) {
+        let d = dist2(p, q);
+        if d < best.1 {
+            *best = (id, d);
+        }
+    }
+}
+
+/// The bounding box of `points` (infinite bounds when there are none).
+pub(crate) fn bounds(points: &[P3]) -> (P3, P3) {
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for p in points {
+        for a in 0..3 {
+            if p[a].is_finite() {
+                lo[a] = lo[a].min(p[a]);
+                hi[a] = hi[a].max(p[a]);
+            }
+        }
+    }
+    (lo, hi)
+}
+
+/// A uniform grid over a fixed point set, cells in compressed rows (a
+/// counting sort), with exact nearest-neighbour queries by shells of cells.
+/// Points are stored in cell order and a row's cells along z are contiguous,
+/// so a query reads a few short runs of memory.
+///
+/// For the fitter's many queries near the fixed targets, where a k-d tree's
+/// walk costs more than the few cells a query reads.
+#[derive(Debug, Default, Clone)]
+pub(crate) struct ShellGrid {
+    geo: CellBox,
+    /// `start[c]..start[c + 1]` are cell c's slots.
+    start: Vec<u32>,
+    /// Points in cell order.
+    pts: Vec<P3>,
+    /// Each slot's index in the input.
+    ids: Vec<u32>,
+}
+
+impl ShellGrid {
+    /// The grid over `points` with cells of side `cell` (> 0), coarsened
+    /// where the bounding box would need more than `max_cells` cells (at
+    /// least the point count plus a margin, so memory stays linear in the
+    /// input).
+    pub(crate) fn new(points: &[P3], cell: f64, max_cells: usize) -> Self {
+        let (lo, hi) = bounds(points);
+        let geo = CellBox::new(lo, hi, cell, max_cells.max(points.len() + 64));
+        let n_cells = geo.len();
+        let mut start = vec![0u32; n_cells + 1];
+        let cell_of: Vec<u32> = points
+            .iter()
+            .map(|p| geo.index(geo.cell(p)) as u32)
+            .collect();
+        for &k in &cell_of {
+            start[k as usize + 1] += 1;
+        }
+        for k in 0..n_cells {
+            start[k + 1] += start[k];
+        }
+        let mut pts = vec![[0.0; 3]; points.len()];
+        let mut ids = vec![0u32; points.len()];
+        // Fill each cell from its start: `start[k]` ends at cell k's end and
+        // is then shifted back.
+        for (i, p) in points.iter().enumerate() {
+            let k = cell_of[i] as usize;
+            let slot = start[k] as usize;
+            pts[slot] = *p;
+            ids[slot] = i as u32;
+            start[k] += 1;
+        }
+        for k in (1..=n_cells).rev() {
+            start[k] = start[k - 1];
+        }
+        start[0] = 0;
         Self {
-            inv_cell,
-            cells,
-            candidates,
+            geo,
+            start,
+            pts,
+            ids,
         }
     }
 
-    /// The nearest point (index, squared distance) if `q` is inside the
-    /// band, else `None` (ask the k-d tree).
-    pub(crate) fn nearest(&self, points: &[P3], q: &P3) -> Option<(usize, f64)> {
-        let &(a, b) = self.cells.get(&key(q, self.inv_cell))?;
-        let mut best = (usize::MAX, f64::INFINITY);
-        for &i in &self.candidates[a as usize..b as usize] {
-            let d = dist2(&points[i as usize], q);
-            // Ties go to the lower index, as a stable answer.
-            if d < best.1 {
-                best = (i as usize, d);
-            }
+    /// The input indices in cell order (nearby points together).
+    pub(crate) fn cell_order(&self) -> &[u32] {
+        &self.ids
+    }
+
+    /// The nearest point to `q` if it is within `max_d2` (squared), found
+    /// by searching at most `max_shell + 1` shells.
+    pub(crate) fn nearest(&self, q: &P3, max_d2: f64, max_shell: i32) -> Near {
+        if self.ids.is_empty() {
+            return Near::Beyond;
         }
-        (best.0 != usize::MAX).then_some(best)
+        self.geo.search(q, max_d2, max_shell, |x, y, z0, z1, best| {
+            let a = self.start[self.geo.index([x, y, z0])] as usize;
+            let b = self.start[self.geo.index([x, y, z1]) + 1] as usize;
+            scan_points(&self.pts[a..b], &self.ids[a..b], q, best);
+        })
+    }
+}
+
+/// A uniform grid over a fixed box for a point set that changes at every
+/// step (the curve samples during an optimisation). A rebuild costs the
+/// number of points, not of cells: points are radix-sorted by cell and each
+/// occupied cell is stamped with the rebuild's number, so cells left from
+/// earlier rebuilds read as empty without being cleared. Points outside the
+/// box go to its border cells, which keeps queries inside the box exact.
+#[derive(Debug, Default, Clone)]
+pub(crate) struct MovingGrid {
+    geo: CellBox,
+    /// Per cell: the stamp of the rebuild that filled it, and its slots.
+    cells: Vec<[u32; 3]>,
+    stamp: u32,
+    pts: Vec<P3>,
+    ids: Vec<u32>,
+    /// Scratch of the sort: (cell, input index), two buffers.
+    keys: Vec<(u32, u32)>,
+    keys2: Vec<(u32, u32)>,
+    counts: Vec<usize>,
+}
+
+/// Radix digit of the moving grid's sort.
+const RADIX_BITS: u32 = 11;
+
+impl MovingGrid {
+    /// Whether the grid covers `lo..=hi` with cells of side `cell` under
+    /// `max_cells`; else it is set up so (and emptied).
+    pub(crate) fn ensure_box(&mut self, lo: P3, hi: P3, cell: f64, max_cells: usize) {
+        let geo = CellBox::new(lo, hi, cell, max_cells);
+        if geo != self.geo || self.cells.len() != geo.len() {
+            self.geo = geo;
+            self.cells = vec![[0; 3]; geo.len()];
+            self.stamp = 0;
+            self.pts.clear();
+            self.ids.clear();
+        }
+    }
+
+    /// Replaces the indexed points with `points`.
+    pub(crate) fn rebuild(&mut self, points: &[P3]) {
+        if self.stamp == u32::MAX {
+            self.cells.iter_mut().for_each(|c| c[0] = 0);
+            self.stamp = 0;
+        }
+        self.stamp += 1;
+        self.keys.clear();
+        let geo = self.geo;
+        self.keys.extend(
+            points
+                .iter()
+                .enumerate()
+                .map(|(i, p)| (geo.index(geo.cell(p)) as u32, i as u32)),
+        );
+        // LSD radix sort on the cell index (stable, so equal cells keep the
+        // input order and the result does not depend on anything else).
+        let bits = usize::BITS - geo.len().leading_zeros();
+        let mut shift = 0;
+        self.counts.resize(1 << RADIX_BITS, 0);
+        self.keys2.resize(self.keys.len(), (0, 0));
+        while shift < bits {
+            let counts = &mut self.counts;
+            counts.iter_mut().for_each(|c| *c = 0);
+            let mask = (1u32 << RADIX_BITS) - 1;
+            for &(k, _) in &self.keys {
+                counts[((k >> shift) & mask) as usize] += 1;
+            }
+            let mut sum = 0;
+            for c in counts.iter_mut() {
+                let n = *c;
+                *c = sum;
+                sum += n;
+            }
+            for &e in &self.keys {
+                let d = ((e.0 >> shift) & mask) as usize;
+                self.keys2[counts[d]] = e;
+                counts[d] += 1;
+            }
+            std::mem::swap(&mut self.keys, &mut self.keys2);
+            shift += RADIX_BITS;
+        }
+        self.pts.clear();
+        self.ids.clear();
+        let mut i = 0;
+        while i < self.keys.len() {
+            let k = self.keys[i].0;
+            let a = i;
+            while i < self.keys.len() && self.keys[i].0 == k {
+                let id = self.keys[i].1;
+                self.pts.push(points[id as usize]);
+                self.ids.push(id);
+                i += 1;
+            }
+            self.cells[k as usize] = [self.stamp, a as u32, i as u32];
+        }
+    }
+
+    /// The nearest point to `q` if it is within `max_d2` (squared), found
+    /// by searching at most `max_shell + 1` shells; `Undecided` for queries
+    /// outside the box.
+    pub(crate) fn nearest(&self, q: &P3, max_d2: f64, max_shell: i32) -> Near {
+        if self.ids.is_empty() {
+            return Near::Beyond;
+        }
+        let g = &self.geo;
+        let inside =
+            (0..3).all(|a| q[a] >= g.lo[a] && q[a] <= g.lo[a] + f64::from(g.dims[a]) * g.h);
+        if !inside {
+            return Near::Undecided;
+        }
+        g.search(q, max_d2, max_shell, |x, y, z0, z1, best| {
+            let base = g.index([x, y, z0]);
+            for c in &self.cells[base..=base + (z1 - z0) as usize] {
+                if c[0] == self.stamp {
+                    let (a, b) = (c[1] as usize, c[2] as usize);
+                    scan_points(&self.pts[a..b], &self.ids[a..b], q, best);
+                }
+            }
+        })
     }
 }
 
@@ -281,29 +554,121 @@ mod tests {
         assert!(KdIndex::new(&[]).nearest(&[0.0; 3]).is_none());
     }
 
-    #[test]
-    fn near_lookup_matches_the_kd_tree() {
-        let pts = cloud();
-        let tree = KdIndex::new(&pts);
-        let look = NearLookup::new(&pts, &tree, 0.7, 1.5);
-        let mut inside = 0;
-        for i in 0..2000 {
-            let f = i as f64;
-            let q = [
-                (f * 0.377).fract() * 12.0 - 1.0,
-                (f * 0.123).fract() * 12.0 - 1.0,
-                (f * 0.871).fract() * 5.0 - 1.0,
-            ];
-            let (_, want) = tree.nearest(&q).unwrap();
-            if let Some((k, d2)) = look.nearest(&pts, &q) {
-                inside += 1;
-                assert!((d2 - want).abs() < 1e-12 && (dist2(&pts[k], &q) - want).abs() < 1e-12);
-            } else {
-                // Outside the band: really farther than the band from all points.
-                assert!(want.sqrt() > 1.5 - 1e-9, "{q:?} {}", want.sqrt());
+    fn brute(pts: &[P3], q: &P3) -> f64 {
+        pts.iter()
+            .map(|p| dist2(p, q))
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// Queries spread over the cloud's box and beyond it.
+    fn queries() -> Vec<P3> {
+        (0..1500)
+            .map(|i| {
+                let f = i as f64;
+                [
+                    (f * 0.377).fract() * 16.0 - 3.0,
+                    (f * 0.123).fract() * 16.0 - 3.0,
+                    (f * 0.871).fract() * 9.0 - 3.0,
+                ]
+            })
+            .collect()
+    }
+
+    /// A grid answer against brute force: a hit is the true nearest within
+    /// the limit, beyond means none within it; undecided only when allowed.
+    fn check(pts: &[P3], q: &P3, got: Near, max_d2: f64, may_defer: bool) -> bool {
+        let want = brute(pts, q);
+        match got {
+            Near::Hit(i, d2) => {
+                assert!((d2 - want).abs() < 1e-12, "{q:?}: {d2} vs {want}");
+                assert!((dist2(&pts[i], q) - want).abs() < 1e-12);
+                assert!(d2 <= max_d2);
+            }
+            Near::Beyond => assert!(want > max_d2, "{q:?}: {want} within {max_d2}"),
+            Near::Undecided => {
+                assert!(may_defer, "{q:?} undecided");
+                return false;
             }
         }
-        assert!(inside > 500, "{inside}");
+        true
+    }
+
+    #[test]
+    fn shell_grid_matches_brute_force() {
+        let pts = cloud();
+        for (cell, max_cells) in [(0.5, 1 << 20), (1.0, 1 << 20), (3.0, 1 << 20), (0.2, 600)] {
+            let g = ShellGrid::new(&pts, cell, max_cells);
+            let mut decided = 0;
+            for q in queries() {
+                // Enough shells to cover the box: always decided.
+                check(
+                    &pts,
+                    &q,
+                    g.nearest(&q, f64::INFINITY, 10_000),
+                    f64::INFINITY,
+                    false,
+                );
+                check(&pts, &q, g.nearest(&q, 0.25, 10_000), 0.25, false);
+                if check(
+                    &pts,
+                    &q,
+                    g.nearest(&q, f64::INFINITY, 1),
+                    f64::INFINITY,
+                    true,
+                ) {
+                    decided += 1;
+                }
+            }
+            assert!(decided > 100, "cell {cell}: {decided}");
+            let mut order = g.cell_order().to_vec();
+            order.sort_unstable();
+            assert!(order.iter().copied().eq(0..pts.len() as u32));
+        }
+        let empty = ShellGrid::new(&[], 1.0, 100);
+        assert_eq!(empty.nearest(&[0.0; 3], f64::INFINITY, 3), Near::Beyond);
+    }
+
+    #[test]
+    fn moving_grid_matches_brute_force_across_rebuilds() {
+        let a = cloud();
+        // A second set, shifted and partly outside the box (border cells).
+        let b: Vec<P3> = a
+            .iter()
+            .step_by(3)
+            .map(|p| [p[0] * 1.4 - 2.0, p[1] * 0.6 + 1.0, p[2] * 2.0 - 1.5])
+            .collect();
+        let (lo, hi) = ([0.5, 0.5, 0.2], [9.0, 9.5, 2.8]);
+        let mut g = MovingGrid::default();
+        for cell in [0.4, 1.0, 2.5] {
+            g.ensure_box(lo, hi, cell, 1 << 20);
+            for pts in [&a, &b, &a] {
+                g.rebuild(pts);
+                let mut inside = 0;
+                for q in queries() {
+                    let got = g.nearest(&q, f64::INFINITY, 10_000);
+                    let in_box = (0..3).all(|k| q[k] >= lo[k] && q[k] <= hi[k]);
+                    if in_box {
+                        inside += 1;
+                        check(pts, &q, got, f64::INFINITY, false);
+                        check(pts, &q, g.nearest(&q, 0.5, 10_000), 0.5, false);
+                        check(
+                            pts,
+                            &q,
+                            g.nearest(&q, f64::INFINITY, 0),
+                            f64::INFINITY,
+                            true,
+                        );
+                    } else if got != Near::Undecided {
+                        // Outside the grid's cells only undecided is allowed;
+                        // the grid's last cells may reach a little past `hi`.
+                        check(pts, &q, got, f64::INFINITY, false);
+                    }
+                }
+                assert!(inside > 100, "{inside}");
+            }
+        }
+        g.rebuild(&[]);
+        assert_eq!(g.nearest(&[1.0; 3], f64::INFINITY, 3), Near::Beyond);
     }
 
     #[test]

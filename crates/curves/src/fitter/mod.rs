@@ -34,9 +34,10 @@
 //! Gradients are written by hand: a curve sample's chamfer term pulls it
 //! along the unit vector from its nearest point, a point's term pushes its
 //! nearest sample the other way, and both reach the control points through
-//! the Bernstein basis. Nearest neighbours come from a static k-d tree over
-//! the points (with a cell lookup near them) and a k-d tree over the moving
-//! samples rebuilt at every step; both cores work through rayon.
+//! the Bernstein basis. Nearest neighbours come from uniform grids searched
+//! shell by shell, one over the points and one over the moving samples
+//! rebuilt at every step by a counting sort, with k-d trees for the rare
+//! queries far from both; both cores work through rayon.
 //!
 //! Every random choice is drawn from generators seeded by
 //! [`FitConfig::seed`] and split into independent streams per stage and
@@ -688,8 +689,7 @@ pub fn fit_with_progress(
     let stage2_targets = match config.stage2.target_cell {
         Some(cell) => optim::Targets::averaged(&targets, cell),
         None => optim::Targets::new(targets.clone()),
-    }
-    .with_lookup();
+    };
     let cubics: Vec<[P3; 4]> = s1
         .lines
         .iter()

@@ -10,7 +10,9 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use rayon::prelude::*;
 
-use super::index::{KdIndex, NearLookup, P3, dot, sub};
+use std::sync::OnceLock;
+
+use super::index::{KdIndex, MovingGrid, Near, P3, ShellGrid, bounds, dot, sub};
 use crate::bernstein;
 
 /// SplitMix64 finaliser: decorrelates derived seeds (seed, stage, step, chunk).
@@ -146,56 +148,61 @@ impl Layout {
 
 /// The points a chamfer loss is measured against: optionally weighted (a
 /// weight per point, e.g. the number of input points a voxel-averaged target
-/// stands for), with their k-d tree.
+/// stands for), with their grid for the many queries near them and a k-d
+/// tree for the rare ones far away.
 pub(crate) struct Targets {
     pub points: Vec<P3>,
     /// Empty: every point weighs 1.
     pub weights: Vec<f64>,
     pub tree: KdIndex,
-    /// Fast exact lookups near the points (for the many curve-sample
-    /// queries of stage 2); `None` uses the tree alone.
-    pub lookup: Option<NearLookup>,
+    grid: ShellGrid,
+    /// Bounding box of the points.
+    lo: P3,
+    hi: P3,
     total: f64,
 }
 
+/// Cell side (spacings) of the targets' grid: about the spacing of averaged
+/// targets, so that a query near them reads one shell of a few cells.
+const TARGET_CELL: f64 = 2.0;
+
+/// Shells a grid query searches before it asks the k-d tree: queries within
+/// a few cells of the points (nearly all of them) stay on the grid.
+const GRID_SHELLS: i32 = 2;
+
 impl Targets {
     pub(crate) fn new(points: Vec<P3>) -> Self {
-        let tree = KdIndex::new(&points);
         let total = points.len() as f64;
-        Self {
-            points,
-            weights: Vec::new(),
-            tree,
-            lookup: None,
-            total,
-        }
+        Self::build(points, Vec::new(), total)
     }
 
     pub(crate) fn weighted(points: Vec<P3>, weights: Vec<f64>) -> Self {
-        let tree = KdIndex::new(&points);
         let total = weights.iter().sum();
+        Self::build(points, weights, total)
+    }
+
+    fn build(points: Vec<P3>, weights: Vec<f64>, total: f64) -> Self {
+        let tree = KdIndex::new(&points);
+        let grid = ShellGrid::new(&points, TARGET_CELL, 8 * points.len());
+        let (lo, hi) = bounds(&points);
         Self {
             points,
             weights,
             tree,
-            lookup: None,
+            grid,
+            lo,
+            hi,
             total,
         }
     }
 
-    /// Adds the near-point lookup (cells of one spacing, a band of 2.5:
-    /// noisy samples of fitted curves are rarely farther from the points).
-    pub(crate) fn with_lookup(mut self) -> Self {
-        self.lookup = Some(NearLookup::new(&self.points, &self.tree, 1.0, 2.5));
-        self
-    }
-
     /// The nearest target to `q`: index and squared distance.
     pub(crate) fn nearest(&self, q: &P3) -> Option<(usize, f64)> {
-        self.lookup
-            .as_ref()
-            .and_then(|l| l.nearest(&self.points, q))
-            .or_else(|| self.tree.nearest(q))
+        match self.grid.nearest(q, f64::INFINITY, GRID_SHELLS) {
+            Near::Hit(i, d2) => Some((i, d2)),
+            Near::Beyond => None,
+            Near::Undecided => self.tree.nearest(q),
+        }
     }
 
     /// The points averaged on a grid of cell `cell`: one target per
@@ -249,13 +256,16 @@ pub(crate) struct ChamferSpec {
 }
 
 /// Reusable buffers, so that an optimisation step does not allocate (except
-/// for the per-step k-d tree of the moving samples).
+/// for a k-d tree of the moving samples on the rare steps where a target is
+/// far from all of them).
 #[derive(Default)]
 pub(crate) struct Work {
     samples: Vec<P3>,
+    sample_grid: MovingGrid,
     grad_s: Vec<P3>,
     dist_s: Vec<f64>,
     hits: Vec<(u32, P3, f64)>,
+    sorted_hits: Vec<(u32, P3, f64)>,
     per_curve: Vec<[P3; 4]>,
     ends: Vec<(f64, usize)>,
 }
@@ -263,6 +273,21 @@ pub(crate) struct Work {
 /// Sample points of a chunk of this many noiseless samples share one seeded
 /// noise stream: deterministic whatever the number of threads.
 const NOISE_CHUNK: usize = 256;
+
+/// Cell side (spacings) of the moving samples' grid.
+const SAMPLE_CELL: f64 = 2.0;
+
+/// Shells a target's query searches in the samples' grid before it asks a
+/// k-d tree (built only then): long curves' samples are a few cells apart.
+const SAMPLE_SHELLS: i32 = 3;
+
+/// The samples' grid covers the targets' box and this margin (spacings);
+/// samples outside fall in its border cells.
+const SAMPLE_MARGIN: f64 = 2.0;
+
+/// Most cells of the samples' grid (12 bytes each; only those near the
+/// curves are touched).
+const SAMPLE_MAX_CELLS: usize = 1 << 22;
 
 /// The chamfer loss `gamma * mean_s |s - nn(s)| + mean_t |t - nn(t)|` of the
 /// noisy samples `s` of `bundle` against `targets`, and its gradient with
@@ -338,16 +363,41 @@ pub(crate) fn chamfer_gradient(
         });
 
     // 3. Points -> curve: each target's nearest sample, towards the target.
-    let sample_tree = KdIndex::new(&work.samples);
+    // The samples' grid answers nearly every target; a k-d tree is built
+    // only if some target is farther than the grid's shells.
+    let m = SAMPLE_MARGIN;
+    work.sample_grid.ensure_box(
+        [targets.lo[0] - m, targets.lo[1] - m, targets.lo[2] - m],
+        [targets.hi[0] + m, targets.hi[1] + m, targets.hi[2] + m],
+        SAMPLE_CELL,
+        SAMPLE_MAX_CELLS,
+    );
+    work.sample_grid.rebuild(&work.samples);
     let truncate2 = spec.truncate.map_or(f64::INFINITY, |r| r * r);
     let samples = &work.samples;
-    work.hits
+    let grid = &work.sample_grid;
+    let far_tree: OnceLock<KdIndex> = OnceLock::new();
+    // Queried in cell order, so that neighbouring queries read the same
+    // cells; the answers are put back in the targets' order after.
+    let order = targets.grid.cell_order();
+    work.sorted_hits
+        .resize(targets.len(), (u32::MAX, [0.0; 3], 0.0));
+    work.sorted_hits
         .par_iter_mut()
-        .zip(target_pts.par_iter())
+        .zip(order.par_iter())
         .with_min_len(64)
-        .for_each(|(h, t)| {
-            *h = match sample_tree.nearest(t) {
-                Some((k, d2)) if d2 > 0.0 && d2 <= truncate2 => {
+        .for_each(|(h, &ti)| {
+            let t = &target_pts[ti as usize];
+            let near = match grid.nearest(t, truncate2, SAMPLE_SHELLS) {
+                Near::Hit(k, d2) => Some((k, d2)),
+                Near::Beyond => None,
+                Near::Undecided => far_tree
+                    .get_or_init(|| KdIndex::new(samples))
+                    .nearest(t)
+                    .filter(|&(_, d2)| d2 <= truncate2),
+            };
+            *h = match near {
+                Some((k, d2)) if d2 > 0.0 => {
                     let dd = d2.sqrt();
                     let u = sub(&samples[k], t);
                     (k as u32, [u[0] / dd, u[1] / dd, u[2] / dd], dd)
@@ -355,6 +405,9 @@ pub(crate) fn chamfer_gradient(
                 _ => (u32::MAX, [0.0; 3], 0.0),
             }
         });
+    for (h, &ti) in work.sorted_hits.iter().zip(order) {
+        work.hits[ti as usize] = *h;
+    }
     let w_t = 1.0 / targets.total.max(1e-300);
     let mut loss_t = 0.0;
     for (i, &(k, u, d)) in work.hits.iter().enumerate() {
@@ -591,7 +644,7 @@ mod tests {
                 &uneven,
             ),
         ] {
-            let tg = Targets::weighted(raw.clone(), w.clone()).with_lookup();
+            let tg = Targets::weighted(raw.clone(), w.clone());
             let b = bundle();
             let layout = Layout::new(&[40, 25], copies);
             let mut work = Work::default();
