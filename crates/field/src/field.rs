@@ -123,18 +123,18 @@ impl FieldCheckpoint {
 
     /// Writes the checkpoint atomically.
     pub fn save(&self, path: impl AsRef<Path>) -> Result<(), FieldError> {
-        let path = path.as_ref();
-        let header = serde_json::to_vec(&Header {
-            version: CHECKPOINT_VERSION,
-            spec: self.spec.clone(),
-            meta: self.meta.clone(),
-            num_params: self.params.len(),
-        })
-        .map_err(|e| FieldError::BadCheckpoint {
-            path: path.to_path_buf(),
-            detail: e.to_string(),
-        })?;
-        save_container(path, &header, &self.params)
+        write_checkpoint(path.as_ref(), &self.spec, &self.meta, &self.params)
+    }
+
+    /// Writes `field`'s checkpoint atomically, straight from its parameters: the same
+    /// file as `FieldCheckpoint::of(field, meta).save(path)` without a copy of them
+    /// (134 MB for the default voxel field).
+    pub fn save_field<F: SpecField + ?Sized>(
+        field: &F,
+        meta: &CheckpointMeta,
+        path: impl AsRef<Path>,
+    ) -> Result<(), FieldError> {
+        write_checkpoint(path.as_ref(), &field.spec(), meta, field.params())
     }
 
     /// Reads a checkpoint, checking its structure and that every parameter is finite.
@@ -150,18 +150,41 @@ impl FieldCheckpoint {
     }
 }
 
+fn write_checkpoint(
+    path: &Path,
+    spec: &FieldSpec,
+    meta: &CheckpointMeta,
+    params: &[f32],
+) -> Result<(), FieldError> {
+    let header = serde_json::to_vec(&Header {
+        version: CHECKPOINT_VERSION,
+        spec: spec.clone(),
+        meta: meta.clone(),
+        num_params: params.len(),
+    })
+    .map_err(|e| FieldError::BadCheckpoint {
+        path: path.to_path_buf(),
+        detail: e.to_string(),
+    })?;
+    save_container(path, &header, params)
+}
+
 /// Writes the checkpoint container atomically: [`MAGIC`], the header's length and bytes,
-/// then the parameters as little-endian `f32`.
+/// then the parameters as little-endian `f32`, through a small buffer (no copy of them).
 pub(crate) fn save_container(path: &Path, header: &[u8], params: &[f32]) -> Result<(), FieldError> {
     nef_io::write_atomic(path, |w| {
         w.write_all(MAGIC)?;
         w.write_all(&(header.len() as u64).to_le_bytes())?;
         w.write_all(header)?;
-        let mut buf = Vec::with_capacity(params.len() * 4);
-        for p in params {
-            buf.extend_from_slice(&p.to_le_bytes());
+        let mut buf = Vec::with_capacity(4 * 16384);
+        for chunk in params.chunks(16384) {
+            buf.clear();
+            for p in chunk {
+                buf.extend_from_slice(&p.to_le_bytes());
+            }
+            w.write_all(&buf)?;
         }
-        w.write_all(&buf)
+        Ok(())
     })?;
     Ok(())
 }
@@ -303,6 +326,30 @@ impl<F: Field> EdgeDensity for F {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn saving_a_field_in_place_writes_the_checkpoints_bytes() {
+        let d = tempfile::tempdir().unwrap();
+        // More parameters than one write buffer holds.
+        let mut f = crate::VoxelField::new(crate::VoxelConfig {
+            resolution: 40,
+            ..Default::default()
+        })
+        .unwrap();
+        for (i, p) in f.params_mut().iter_mut().enumerate() {
+            *p = (i as f32 * 0.37).sin();
+        }
+        let meta = CheckpointMeta {
+            step: 7,
+            ..Default::default()
+        };
+        let (a, b) = (d.path().join("a.nef"), d.path().join("b.nef"));
+        FieldCheckpoint::of(&f, meta.clone()).save(&a).unwrap();
+        FieldCheckpoint::save_field(&f, &meta, &b).unwrap();
+        let (ba, bb) = (std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+        assert!(ba.len() > 4 * 16384 && ba == bb);
+        assert_eq!(FieldCheckpoint::load(&b).unwrap().params, f.params());
+    }
 
     #[test]
     fn checkpoint_round_trip_and_corruption() {

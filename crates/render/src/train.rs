@@ -465,7 +465,7 @@ pub fn train<F: Trainable>(
     let train_secs = before + clock.elapsed().as_secs_f64();
     t.save_state(field, train_secs)?;
     if let Some(path) = &config.checkpoint_path {
-        FieldCheckpoint::of(&*field, checkpoint_meta(t.step, t.beta[0], scene)).save(path)?;
+        FieldCheckpoint::save_field(&*field, &checkpoint_meta(t.step, t.beta[0], scene), path)?;
     }
     let occupancy = t.sampler.grid().cloned();
     let report = TrainReport {
@@ -876,8 +876,11 @@ impl<'a, T: Default + Send> Trainer<'a, T> {
             && self.step.is_multiple_of(self.config.checkpoint_every)
             && let Some(path) = &self.config.checkpoint_path
         {
-            FieldCheckpoint::of(field, checkpoint_meta(self.step, self.beta[0], scene))
-                .save(path)?;
+            FieldCheckpoint::save_field(
+                field,
+                &checkpoint_meta(self.step, self.beta[0], scene),
+                path,
+            )?;
         }
         Ok(())
     }
