@@ -169,6 +169,9 @@ fn write_checkpoint(
     save_container(path, &header, params)
 }
 
+/// Parameters per write of [`save_container`] (a 64 KB buffer).
+const WRITE_CHUNK: usize = 16384;
+
 /// Writes the checkpoint container atomically: [`MAGIC`], the header's length and bytes,
 /// then the parameters as little-endian `f32`, through a small buffer (no copy of them).
 pub(crate) fn save_container(path: &Path, header: &[u8], params: &[f32]) -> Result<(), FieldError> {
@@ -176,8 +179,8 @@ pub(crate) fn save_container(path: &Path, header: &[u8], params: &[f32]) -> Resu
         w.write_all(MAGIC)?;
         w.write_all(&(header.len() as u64).to_le_bytes())?;
         w.write_all(header)?;
-        let mut buf = Vec::with_capacity(4 * 16384);
-        for chunk in params.chunks(16384) {
+        let mut buf = Vec::with_capacity(4 * WRITE_CHUNK);
+        for chunk in params.chunks(WRITE_CHUNK) {
             buf.clear();
             for p in chunk {
                 buf.extend_from_slice(&p.to_le_bytes());
@@ -347,7 +350,7 @@ mod tests {
         FieldCheckpoint::of(&f, meta.clone()).save(&a).unwrap();
         FieldCheckpoint::save_field(&f, &meta, &b).unwrap();
         let (ba, bb) = (std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
-        assert!(ba.len() > 4 * 16384 && ba == bb);
+        assert!(ba.len() > 4 * WRITE_CHUNK && ba == bb);
         assert_eq!(FieldCheckpoint::load(&b).unwrap().params, f.params());
     }
 

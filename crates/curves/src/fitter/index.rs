@@ -346,8 +346,8 @@ pub(crate) struct MovingGrid {
 const RADIX_BITS: u32 = 11;
 
 impl MovingGrid {
-    /// Whether the grid covers `lo..=hi` with cells of side `cell` under
-    /// `max_cells`; else it is set up so (and emptied).
+    /// Sets the grid up to cover `lo..=hi` with cells of side `cell` (at
+    /// most `max_cells`), emptied, unless it already does.
     pub(crate) fn ensure_box(&mut self, lo: P3, hi: P3, cell: f64, max_cells: usize) {
         let geo = CellBox::new(lo, hi, cell, max_cells);
         if geo != self.geo || self.cells.len() != geo.len() {

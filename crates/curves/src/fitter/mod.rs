@@ -36,7 +36,7 @@
 //! nearest sample the other way, and both reach the control points through
 //! the Bernstein basis. Nearest neighbours come from uniform grids searched
 //! shell by shell, one over the points and one over the moving samples
-//! rebuilt at every step by a counting sort, with k-d trees for the rare
+//! rebuilt at every step by a radix sort, with k-d trees for the rare
 //! queries far from both; both cores work through rayon.
 //!
 //! Every random choice is drawn from generators seeded by
