@@ -34,6 +34,11 @@ pub struct ReconstructArgs {
     /// silhouettes of curved faces from renders with masks.
     #[arg(long)]
     pub no_view_consistency: bool,
+    /// Keep the extracted points that few of the views seeing them (past the masks' visual
+    /// hull) show as edges: skip the silhouette filter's visible-share test, which drops
+    /// points shown as edges in under 0.3 of those views (it needs masks).
+    #[arg(long)]
+    pub no_visible_share: bool,
     /// Edges from geometry: train a radiance field on the photographs first and take its
     /// depth and normal discontinuities at every view as edge maps, added to the 2D edges
     /// (`merge`) or instead of them (`only`). Adds a few minutes.
@@ -87,6 +92,14 @@ pub(crate) fn config(args: &ReconstructArgs) -> Result<ReconstructConfig> {
             steps: args.geometry_steps,
             seed: args.run.training.seed,
             ..nef_pipeline::GeometryEdges::default()
+        }),
+        silhouette_filter: Some(nef_render::SilhouetteFilter {
+            min_visible_share: if args.no_visible_share {
+                0.0
+            } else {
+                nef_render::SilhouetteFilter::default().min_visible_share
+            },
+            ..nef_render::SilhouetteFilter::default()
         }),
         keep_field: args.keep_field,
         strict: args.run.scene.strict,

@@ -67,6 +67,19 @@ pub struct ConsistencyReport {
     pub fractions: [usize; 10],
 }
 
+/// What the edge maps say of one point, over the views that see it past the visual hull.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct PointSupport {
+    /// Views that see the point (inside the image, its segment to the camera free of the
+    /// hull).
+    pub views: usize,
+    /// Views in which it shows as an edge.
+    pub hits: usize,
+    /// The hits' share, each view weighted by how squarely it looks at the point (see
+    /// `square_share`); `None` with fewer than `min_views` views.
+    pub share: Option<f64>,
+}
+
 /// The visual hull on a grid over the scene box: a cell is inside when every masked view
 /// that sees it has the mask within the cell's projected radius of its projection.
 struct Hull {
@@ -290,6 +303,72 @@ struct Seen {
 }
 
 impl ViewConsistency {
+    /// For each point, the share of the views that see it (its segment to the camera free
+    /// of the masks' visual hull) in which it shows as an edge, weighted as in the outline
+    /// test; `None` where fewer than `min_views` views see it. `None` for the whole scene
+    /// when it has fewer than `min_views` masked views.
+    ///
+    /// The points are extracted edge points, on the object or within a hull cell of it: each
+    /// view's segment is tested from one hull cell towards its camera, so a point just inside
+    /// the hull still counts as seen.
+    pub fn point_support(
+        &self,
+        scene: &Scene,
+        points: &[Point3<f64>],
+    ) -> Option<Vec<PointSupport>> {
+        let masked = scene.views.iter().filter(|v| v.alpha.is_some()).count();
+        if masked < self.min_views.max(2) {
+            return None;
+        }
+        let prep: Vec<(Option<Vec<u16>>, Vec<u16>)> = scene
+            .views
+            .par_iter()
+            .map(|v| {
+                let (w, h) = (v.edge.width as usize, v.edge.height as usize);
+                let strong: Vec<bool> = v
+                    .edge
+                    .data
+                    .iter()
+                    .map(|&e| e > self.edge_threshold)
+                    .collect();
+                let mask = v.alpha.as_ref().filter(|a| a.data.len() == w * h).map(|a| {
+                    let inside: Vec<bool> = a.data.iter().map(|&x| x > 0.5).collect();
+                    distance_to(&inside, w, h)
+                });
+                (mask, distance_to(&strong, w, h))
+            })
+            .collect();
+        let mask_dist: Vec<Option<&[u16]>> = prep.iter().map(|p| p.0.as_deref()).collect();
+        let hull = Hull::carve(scene, self.hull_resolution, &mask_dist);
+        let shares = points
+            .par_iter()
+            .map(|p| {
+                let mut looks: Vec<(Vector3<f64>, bool)> = Vec::new();
+                let mut support = PointSupport::default();
+                for (v, (_, edge_dist)) in scene.views.iter().zip(&prep) {
+                    let Some(pixel) = pixel_of(v, p) else {
+                        continue;
+                    };
+                    let centre = v.camera.pose.center();
+                    let Some(dir) = (centre - p).try_normalize(1e-12) else {
+                        continue;
+                    };
+                    if !hull.clear_path(scene, &(p + dir * hull.cell), &centre) {
+                        continue;
+                    }
+                    let r = self.tolerance_px + projected_px(v, p, 0.5 * hull.cell);
+                    let on_edge = f64::from(edge_dist[pixel]) <= r;
+                    support.views += 1;
+                    support.hits += usize::from(on_edge);
+                    looks.push((dir, on_edge));
+                }
+                support.share = (looks.len() >= self.min_views).then(|| square_share(&looks));
+                support
+            })
+            .collect();
+        Some(shares)
+    }
+
     /// Clears the targets of `scene`'s outline edge pixels that are silhouettes (see the
     /// module doc). Scenes with fewer than `min_views` masked views are left as they are
     /// (`None`).
@@ -622,6 +701,47 @@ mod tests {
             (rim_cleared as f64) < 0.2 * rim as f64,
             "rims: {rim_cleared} of {rim} cleared"
         );
+    }
+
+    /// Points on the rims are edges in the views that see them; points on the side are
+    /// edges only where they graze the outline; a point inside the cylinder no view sees.
+    #[test]
+    fn point_support_tells_rims_from_the_side() {
+        let scene = cylinder_scene(160);
+        let cfg = ViewConsistency {
+            hull_resolution: 96,
+            edge_threshold: 0.3,
+            ..ViewConsistency::default()
+        };
+        let ring = |r: f64, z: f64| -> Vec<Point3<f64>> {
+            (0..36)
+                .map(|k| {
+                    let a = f64::from(k) * std::f64::consts::TAU / 36.0;
+                    Point3::new(AXIS.0 + r * a.cos(), AXIS.1 + r * a.sin(), z)
+                })
+                .collect()
+        };
+        let mut points = ring(RADIUS, Z.0);
+        points.extend(ring(RADIUS, Z.1));
+        points.extend(ring(RADIUS, 0.5 * (Z.0 + Z.1)));
+        points.push(Point3::new(AXIS.0, AXIS.1, 0.5));
+        let support = cfg.point_support(&scene, &points).unwrap();
+        let share = |s: &PointSupport| s.share.unwrap_or_else(|| panic!("unseen: {s:?}"));
+        for s in &support[..72] {
+            assert!(s.views >= 15 && share(s) > 0.8, "rim {s:?}");
+            assert!(s.hits <= s.views);
+        }
+        for s in &support[72..108] {
+            assert!(s.views >= 15 && share(s) < 0.3, "side {s:?}");
+        }
+        assert_eq!(support[108].views, 0, "{:?}", support[108]);
+        assert_eq!(support[108].share, None);
+        // Without masks there is no hull to decide what sees a point.
+        let mut unmasked = scene;
+        for v in &mut unmasked.views {
+            v.alpha = None;
+        }
+        assert!(cfg.point_support(&unmasked, &points).is_none());
     }
 
     /// Without masks nothing is decided or changed.

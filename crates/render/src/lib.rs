@@ -19,7 +19,7 @@ pub use config::{
     DEFAULT_STATE_EVERY_SECONDS, LossRecord, LrSchedule, Progress, SamplerConfig, TrainConfig,
     TrainReport, TrainSummary, checkpoint_meta,
 };
-pub use consistency::{ConsistencyReport, ViewConsistency};
+pub use consistency::{ConsistencyReport, PointSupport, ViewConsistency};
 pub use error::RenderError;
 pub use rays::{RayPool, TrainRay, segment_of};
 pub use sampler::{

@@ -6,7 +6,9 @@
 //! face normal. So the mean `d d^T` of the directions `d` of the views in which a point falls
 //! on an edge pixel has one eigenvalue near 0 and two large ones. Where the views have object
 //! masks (`View::alpha`), a silhouette also lies on the object's outline in the image, while a
-//! sharp edge shows inside it too.
+//! sharp edge shows inside it too. And where the views have masks, their visual hull tells
+//! which views see a point at all: a true edge is an edge in most of them, a silhouette only
+//! in the few that graze its face.
 
 use nef_cloud::PointCloud;
 use nef_data::Scene;
@@ -14,7 +16,7 @@ use nef_geometry::Point3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::consistency::outline_band;
+use crate::consistency::{ViewConsistency, outline_band};
 use crate::sampler::{BackProjection, dilated_masks, for_each_seeing_view};
 
 /// The silhouette filter's settings; [`SilhouetteFilter::apply`] runs it.
@@ -23,7 +25,9 @@ use crate::sampler::{BackProjection, dilated_masks, for_each_seeing_view};
 /// the middle one above it (a small cluster of directions, e.g. an edge seen from few views,
 /// stays), or, where the views have masks, when fewer than `min_inner_fraction` of the views
 /// that see it show an edge pixel there away from the outline (farther than
-/// `outline_band_px`).
+/// `outline_band_px`), or when the views that see it past the masks' visual hull show it as
+/// an edge in fewer than `min_visible_share` of them (weighted by how squarely each looks at
+/// it; points that fewer than 8 views see, as in concave corners, stay).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct SilhouetteFilter {
     /// Eigenvalue threshold (uniform directions give 1/3 each).
@@ -37,6 +41,10 @@ pub struct SilhouetteFilter {
     pub min_inner_fraction: f64,
     /// Edge pixels this close to the mask's outline (pixels) count as on it.
     pub outline_band_px: u32,
+    /// Share of the views that see the point past the visual hull that must show it as an
+    /// edge (0 turns the test off; needs masks).
+    #[serde(default)]
+    pub min_visible_share: f64,
 }
 
 impl Default for SilhouetteFilter {
@@ -46,6 +54,11 @@ impl Default for SilhouetteFilter {
     /// raised the mean NEF F of the fitted curves from 0.889 to 0.907 (cylinder 0.73 -> 0.91,
     /// frustum 0.74 -> 0.88), with the line-only mean 0.9996 -> 0.9985; 0.1 raised the mean
     /// to 0.914 but cost the line-only objects up to 4 % (pyramid) and 00000006 2.8 %.
+    /// The visible-share test at 0.3 (edge pixels above 0.3), `cargo xtask eval`: synthetic
+    /// mean NEF F 0.972 -> 0.983 (rounded block 0.894 -> 0.961, block-and-cylinder 0.839 ->
+    /// 0.916), at the cost of 00000006's completeness (2.80 -> 2.93) and the cone (0.854 ->
+    /// 0.845). With edge pixels above 0.5 it also cut faint true creases of 00000006
+    /// (completeness 2.89 -> 3.48 on an earlier run's points).
     fn default() -> Self {
         Self {
             min_spread: 0.1,
@@ -53,6 +66,7 @@ impl Default for SilhouetteFilter {
             dilate_px: 1,
             min_inner_fraction: 0.06,
             outline_band_px: 2,
+            min_visible_share: 0.3,
         }
     }
 }
@@ -60,7 +74,7 @@ impl Default for SilhouetteFilter {
 impl SilhouetteFilter {
     /// Whether the filter uses object masks (load the scene with `LoadOptions::load_alpha`).
     pub fn uses_masks(&self) -> bool {
-        self.min_inner_fraction > 0.0
+        self.min_inner_fraction > 0.0 || self.min_visible_share > 0.0
     }
 
     /// Drops the points of `cloud` that look like silhouettes in `scene`'s edge maps; returns
@@ -79,7 +93,32 @@ impl SilhouetteFilter {
                 !(flat || outline_only)
             })
             .collect();
-        cloud.retain_mask(&keep)
+        let dropped = cloud.retain_mask(&keep);
+        dropped + self.drop_unseen_edges(scene, cloud)
+    }
+
+    /// The visible-share test (none without masks); returns how many points went.
+    fn drop_unseen_edges(&self, scene: &Scene, cloud: &mut PointCloud) -> usize {
+        if self.min_visible_share <= 0.0 || cloud.points.is_empty() {
+            return 0;
+        }
+        let test = ViewConsistency {
+            edge_threshold: self.edge_threshold,
+            ..ViewConsistency::default()
+        };
+        let Some(support) = test.point_support(scene, &cloud.points) else {
+            return 0;
+        };
+        let keep: Vec<bool> = support
+            .iter()
+            .map(|s| s.share.is_none_or(|f| f >= self.min_visible_share))
+            .collect();
+        let dropped = cloud.retain_mask(&keep);
+        tracing::debug!(
+            dropped,
+            "silhouette filter: points that the views seeing them do not show as edges"
+        );
+        dropped
     }
 
     /// Which pixels count as edges (the back-projection's settings; its grid is not used).
@@ -243,6 +282,53 @@ mod tests {
         let hits = outline_hits(&scene, &on, &settings);
         assert!(hits.iter().any(|h| h[2] > 0));
         assert!(hits.iter().all(|h| h[1] == 0), "{hits:?}");
+    }
+
+    /// With masks, points that the views seeing them do not show as edges go (the centres of
+    /// the solid cube's faces, where the wire cube draws nothing); the edges stay.
+    #[test]
+    fn the_visible_share_test_drops_points_no_seeing_view_shows() {
+        // At 400 px a mask pixel is about a hull cell wide, as in the pipeline's scenes; the
+        // masks are exact at the pixel centres, as a render's alpha is.
+        let mut scene = wire_cube_scene(100, 400).unwrap_or_else(|e| panic!("{e}"));
+        let cube = nef_geometry::Aabb::cube(0.25, 0.75).unwrap_or_else(|e| panic!("{e}"));
+        for v in &mut scene.views {
+            let (w, h) = (v.camera.width(), v.camera.height());
+            let data = (0..w * h)
+                .map(|p| {
+                    let ray = v.camera.ray(p % w, p / w);
+                    f32::from(u8::from(cube.intersect(&ray).is_some()))
+                })
+                .collect();
+            v.alpha = Some(nef_data::EdgeMap::new(w, h, data).unwrap_or_else(|e| panic!("{e}")));
+        }
+        let edges: Vec<Point3<f64>> = wire_cube_points().into_iter().step_by(61).collect();
+        let faces: Vec<Point3<f64>> = (0..3)
+            .flat_map(|a| {
+                [0.25, 0.75].map(move |c| {
+                    let mut p = Point3::new(0.5, 0.5, 0.5);
+                    p[a] = c;
+                    p
+                })
+            })
+            .collect();
+        let only_share = SilhouetteFilter {
+            min_spread: 0.0,
+            min_inner_fraction: 0.0,
+            ..SilhouetteFilter::default()
+        };
+        assert!(only_share.uses_masks());
+        let mut cloud = PointCloud::new([edges.clone(), faces.clone()].concat());
+        assert_eq!(only_share.apply(&scene, &mut cloud), faces.len());
+        assert_eq!(cloud.points, edges);
+        // Turned off, it keeps them.
+        let off = SilhouetteFilter {
+            min_visible_share: 0.0,
+            ..only_share
+        };
+        assert!(!off.uses_masks());
+        let mut cloud = PointCloud::new([edges.clone(), faces].concat());
+        assert_eq!(off.apply(&scene, &mut cloud), 0);
     }
 
     #[test]
