@@ -990,12 +990,24 @@ mod tests {
     fn the_paper_mlp_learns_the_wire_cube() {
         let scene = wire_cube_scene(16, 48).unwrap();
         let cfg = TrainConfig {
-            // The paper's learning rate; about two minutes on two cores.
+            // The paper's learning rate; about a minute and a half on two cores.
             steps: Some(300),
             batch_rays: 256,
             lr: 5e-4,
             lr_schedule: LrSchedule::Constant,
             upsample: Vec::new(),
+            // Samples 0.02 apart (small_config's 0.01 took 150 s instead of 100 s; 128 rays
+            // per step instead of 256 stay on the plateau).
+            sampler: SamplerConfig::Occupancy {
+                resolution: 32,
+                dilate_px: 1,
+                min_view_fraction: 0.5,
+                step: 0.02,
+                max_samples: 128,
+                prune_every: 20,
+                prune_threshold: 0.05,
+                coarse_steps: false,
+            },
             ..small_config()
         };
         let mut f = nef_field::NefMlp::paper(0);
@@ -1030,9 +1042,10 @@ mod tests {
             last < 0.7 * first,
             "loss {first} -> {last} (mean of the last 20 steps)"
         );
-        // How far past the plateau 300 steps get depends on rounding (the ratio was above 10
-        // with an accumulated sample distance and is 4.9 with t0 + k step), so the bar is 3,
-        // and 3 times the untrained network's own ratio.
+        // How far past the plateau 300 steps get depends on rounding (with samples 0.01 apart
+        // the ratio was above 10 with an accumulated sample distance and 4.9 with t0 + k
+        // step; 0.02 apart it is 29.9, the loss falling to 0.52 of its start), so the bar is
+        // 3, and 3 times the untrained network's own ratio.
         let (d_on, d_off) = (density(&f, &on), density(&f, &off));
         assert!(
             d_on > 3.0 * d_off && d_on / d_off > 3.0 * ratio0,

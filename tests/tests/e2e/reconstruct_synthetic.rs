@@ -173,7 +173,7 @@ fn a_stopped_run_resumes_to_the_same_curves() {
     let d = tempfile::tempdir().unwrap();
     let scene_dir = scene(d.path(), "l-bracket", 128, 20);
     let mut cfg = small_config();
-    cfg.train.steps = Some(240);
+    cfg.train.steps = Some(180);
     cfg.train.state_every_seconds = 0.2;
     cfg.evaluate = false;
     cfg.previews = 0;
@@ -181,6 +181,9 @@ fn a_stopped_run_resumes_to_the_same_curves() {
     let whole = d.path().join("runs/new/whole");
     let a = reconstruct(&scene_dir, &whole, &cfg, &mut |_| {}).unwrap();
     assert!(!a.resumed);
+    // 180 steps (not 240: 44 s instead of 57 s alone) still give curves to compare (21);
+    // 120 give no points above the threshold.
+    assert!(a.counts.curves > 0, "{:?}", a.counts);
     let out = d.path().join("out");
     let stopped = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         let _ = reconstruct(&scene_dir, &out, &cfg, &mut |p| {
@@ -200,7 +203,7 @@ fn a_stopped_run_resumes_to_the_same_curves() {
     };
     let b = reconstruct(&scene_dir, &out, &resumed, &mut |_| {}).unwrap();
     assert!(b.resumed);
-    assert!(b.training.steps == 240 && !staged.exists());
+    assert!(b.training.steps == 180 && !staged.exists());
     assert_eq!(
         std::fs::read(whole.join("curves.json")).unwrap(),
         std::fs::read(out.join("curves.json")).unwrap()
