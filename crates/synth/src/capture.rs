@@ -10,7 +10,7 @@ use rayon::prelude::*;
 
 use crate::generate::{image_err, make_temp_dir, mkdir, swap_into_place};
 use crate::radiance::SplitMix64;
-use crate::{GeneratedScene, SynthError};
+use crate::{GeneratedScene, SynthError, SynthObject};
 
 /// The camera files of a capture.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -223,27 +223,35 @@ fn write_transforms(
     Ok(())
 }
 
-/// The `cameras.npz` of a NeuS capture: `world_mat_i` in the capture's frame, and
-/// `scale_mat_i` the unit sphere onto a sphere about the object (its curves' box, half its
-/// diagonal and 10 % more), as NeuS's preprocessing normalises.
-fn write_neus(scene: &GeneratedScene, dir: &Path, opts: &CaptureOptions) -> Result<(), SynthError> {
-    use crate::radiance::{rows4, scale_mat, world_mat, write_bytes};
+/// The capture-frame sphere that NeuS's `scale_mat` maps the unit sphere onto: about the box
+/// of the object's mesh (not its curves, which can leave a part out, as a cone's apex), with
+/// a radius of 1.1 times half the box's diagonal.
+fn unit_sphere(
+    object: &SynthObject,
+    to_capture: &Similarity,
+) -> Result<(nalgebra::Point3<f64>, f64), SynthError> {
     let mut lo = nalgebra::Point3::from([f64::INFINITY; 3]);
     let mut hi = nalgebra::Point3::from([f64::NEG_INFINITY; 3]);
-    for c in &scene.object.curves.curves {
-        for p in c.sample_uniform_t(32) {
-            lo = lo.inf(&p);
-            hi = hi.sup(&p);
-        }
+    for p in &object.mesh.vertices {
+        lo = lo.inf(p);
+        hi = hi.sup(p);
     }
     if lo.x > hi.x {
         return Err(SynthError::BadOptions {
-            detail: "the scene has no curves to centre the unit sphere on".into(),
+            detail: "the object has no mesh to centre the unit sphere on".into(),
         });
     }
+    let centre = to_capture.apply(&nalgebra::center(&lo, &hi));
+    Ok((centre, 0.55 * (hi - lo).norm() * to_capture.scale))
+}
+
+/// The `cameras.npz` of a NeuS capture: `world_mat_i` in the capture's frame, and
+/// `scale_mat_i` the unit sphere onto a sphere about the object (its mesh's box, half its
+/// diagonal and 10 % more), as NeuS's preprocessing normalises.
+fn write_neus(scene: &GeneratedScene, dir: &Path, opts: &CaptureOptions) -> Result<(), SynthError> {
+    use crate::radiance::{rows4, scale_mat, world_mat, write_bytes};
     let s = opts.to_capture;
-    let centre = s.apply(&nalgebra::center(&lo, &hi));
-    let radius = 0.55 * (hi - lo).norm() * s.scale;
+    let (centre, radius) = unit_sphere(&scene.object, &s)?;
     let scale = rows4(&scale_mat(&centre, radius));
     let arrays = scale.and_then(|scale| {
         let mut out = Vec::new();
@@ -332,6 +340,50 @@ mod tests {
             .find(|o| o.name == "box")
             .unwrap();
         generate(&spec, &RenderOptions::small(64, 10), &dir.join("box")).unwrap()
+    }
+
+    /// The unit sphere of a NeuS capture holds the whole object: the cone's apex, which its
+    /// only curve (the base circle) leaves out, too.
+    #[test]
+    fn the_neus_unit_sphere_holds_the_whole_mesh() {
+        let spec = builtin_objects()
+            .into_iter()
+            .find(|o| o.name == "cone")
+            .unwrap();
+        let object = crate::build(&spec).unwrap();
+        let to_capture = CaptureOptions::default().to_capture;
+        let (centre, radius) = unit_sphere(&object, &to_capture).unwrap();
+        for p in &object.mesh.vertices {
+            let q = to_capture.apply(p);
+            assert!(
+                (q - centre).norm() < radius,
+                "{q} outside {centre} r {radius}"
+            );
+        }
+        // The curves' box would have cut off the apex.
+        let highest = object
+            .mesh
+            .vertices
+            .iter()
+            .map(|p| to_capture.apply(p))
+            .max_by(|a, b| a.z.total_cmp(&b.z))
+            .unwrap();
+        let curves_top = object
+            .curves
+            .curves
+            .iter()
+            .flat_map(|c| c.sample_uniform_t(32))
+            .map(|p| to_capture.apply(&p).z)
+            .fold(f64::NEG_INFINITY, f64::max);
+        assert!(
+            highest.z > curves_top + 0.1 * radius,
+            "{highest} {curves_top}"
+        );
+        let empty = SynthObject {
+            mesh: crate::Mesh::default(),
+            ..object
+        };
+        assert!(unit_sphere(&empty, &to_capture).is_err());
     }
 
     #[test]
