@@ -303,6 +303,52 @@ struct Seen {
 }
 
 impl ViewConsistency {
+    /// A view's chessboard distances (pixels) to its mask (`None` without one, or with one of
+    /// another size) and to its edge pixels above `edge_threshold`.
+    fn distances(&self, v: &nef_data::View) -> (Option<Vec<u16>>, Vec<u16>) {
+        let (w, h) = (v.edge.width as usize, v.edge.height as usize);
+        let strong: Vec<bool> = v
+            .edge
+            .data
+            .iter()
+            .map(|&e| e > self.edge_threshold)
+            .collect();
+        let mask = v.alpha.as_ref().filter(|a| a.data.len() == w * h).map(|a| {
+            let inside: Vec<bool> = a.data.iter().map(|&x| x > 0.5).collect();
+            distance_to(&inside, w, h)
+        });
+        (mask, distance_to(&strong, w, h))
+    }
+
+    /// The views that see `p` (it projects into the image, and its segment to the camera,
+    /// from `skip` towards it, is free of the hull): each one's unit direction from `p` to
+    /// the camera and whether an edge pixel lies within the tolerance of the projection.
+    fn looks(
+        &self,
+        scene: &Scene,
+        hull: &Hull,
+        edge_dist: &[&[u16]],
+        p: &Point3<f64>,
+        skip: f64,
+    ) -> Vec<(Vector3<f64>, bool)> {
+        let mut looks = Vec::new();
+        for (v, dist) in scene.views.iter().zip(edge_dist) {
+            let Some(pixel) = pixel_of(v, p) else {
+                continue;
+            };
+            let centre = v.camera.pose.center();
+            let Some(dir) = (centre - p).try_normalize(1e-12) else {
+                continue;
+            };
+            if !hull.clear_path(scene, &(p + dir * skip), &centre) {
+                continue;
+            }
+            let r = self.tolerance_px + projected_px(v, p, 0.5 * hull.cell);
+            looks.push((dir, f64::from(dist[pixel]) <= r));
+        }
+        looks
+    }
+
     /// For each point, the share of the views that see it (its segment to the camera free
     /// of the masks' visual hull) in which it shows as an edge, weighted as in the outline
     /// test; `None` where fewer than `min_views` views see it. `None` for the whole scene
@@ -320,50 +366,20 @@ impl ViewConsistency {
         if masked < self.min_views.max(2) {
             return None;
         }
-        let prep: Vec<(Option<Vec<u16>>, Vec<u16>)> = scene
-            .views
-            .par_iter()
-            .map(|v| {
-                let (w, h) = (v.edge.width as usize, v.edge.height as usize);
-                let strong: Vec<bool> = v
-                    .edge
-                    .data
-                    .iter()
-                    .map(|&e| e > self.edge_threshold)
-                    .collect();
-                let mask = v.alpha.as_ref().filter(|a| a.data.len() == w * h).map(|a| {
-                    let inside: Vec<bool> = a.data.iter().map(|&x| x > 0.5).collect();
-                    distance_to(&inside, w, h)
-                });
-                (mask, distance_to(&strong, w, h))
-            })
-            .collect();
+        let prep: Vec<(Option<Vec<u16>>, Vec<u16>)> =
+            scene.views.par_iter().map(|v| self.distances(v)).collect();
         let mask_dist: Vec<Option<&[u16]>> = prep.iter().map(|p| p.0.as_deref()).collect();
         let hull = Hull::carve(scene, self.hull_resolution, &mask_dist);
+        let edge_dist: Vec<&[u16]> = prep.iter().map(|p| p.1.as_slice()).collect();
         let shares = points
             .par_iter()
             .map(|p| {
-                let mut looks: Vec<(Vector3<f64>, bool)> = Vec::new();
-                let mut support = PointSupport::default();
-                for (v, (_, edge_dist)) in scene.views.iter().zip(&prep) {
-                    let Some(pixel) = pixel_of(v, p) else {
-                        continue;
-                    };
-                    let centre = v.camera.pose.center();
-                    let Some(dir) = (centre - p).try_normalize(1e-12) else {
-                        continue;
-                    };
-                    if !hull.clear_path(scene, &(p + dir * hull.cell), &centre) {
-                        continue;
-                    }
-                    let r = self.tolerance_px + projected_px(v, p, 0.5 * hull.cell);
-                    let on_edge = f64::from(edge_dist[pixel]) <= r;
-                    support.views += 1;
-                    support.hits += usize::from(on_edge);
-                    looks.push((dir, on_edge));
+                let looks = self.looks(scene, &hull, &edge_dist, p, hull.cell);
+                PointSupport {
+                    views: looks.len(),
+                    hits: looks.iter().filter(|(_, hit)| *hit).count(),
+                    share: (looks.len() >= self.min_views).then(|| square_share(&looks)),
                 }
-                support.share = (looks.len() >= self.min_views).then(|| square_share(&looks));
-                support
             })
             .collect();
         Some(shares)
@@ -383,22 +399,16 @@ impl ViewConsistency {
             .views
             .par_iter()
             .map(|v| {
-                let (w, h) = (v.edge.width as usize, v.edge.height as usize);
-                let edge: Vec<bool> = v.edge.data.iter().map(|&e| e > EDGE_THRESHOLD).collect();
-                let strong: Vec<bool> = v
-                    .edge
-                    .data
-                    .iter()
-                    .map(|&e| e > self.edge_threshold)
-                    .collect();
-                let edge_dist = distance_to(&strong, w, h);
-                let Some(a) = v.alpha.as_ref().filter(|a| a.data.len() == w * h) else {
+                let (mask_dist, edge_dist) = self.distances(v);
+                let Some(a) = v.alpha.as_ref().filter(|_| mask_dist.is_some()) else {
                     return (None, edge_dist, Vec::new());
                 };
-                let inside: Vec<bool> = a.data.iter().map(|&x| x > 0.5).collect();
+                let w = v.edge.width as usize;
                 let band = outline_band(&a.data, v.edge.width, v.edge.height, self.outline_band_px);
-                let cands = (0..w * h).filter(|&p| edge[p] && band[p]).collect();
-                (Some(distance_to(&inside, w, h)), edge_dist, cands)
+                let cands = (0..w * v.edge.height as usize)
+                    .filter(|&p| v.edge.data[p] > EDGE_THRESHOLD && band[p])
+                    .collect();
+                (mask_dist, edge_dist, cands)
             })
             .collect();
         let mask_dist: Vec<Option<&[u16]>> = prep.iter().map(|p| p.0.as_deref()).collect();
@@ -437,25 +447,15 @@ impl ViewConsistency {
             hits.iter().flatten().map(|&(_, p, c)| (c, p)).collect();
         firsts.sort_by_key(|&(c, _)| c);
         firsts.dedup_by_key(|&mut (c, _)| c);
+        let edge_dist: Vec<&[u16]> = prep.iter().map(|p| p.1.as_slice()).collect();
         let seen: Vec<Seen> = firsts
             .par_iter()
             .map(|(_, p)| {
-                let mut s = Seen::default();
-                let mut looks: Vec<(Vector3<f64>, bool)> = Vec::new();
-                for (v, (_, edge_dist, _)) in scene.views.iter().zip(&prep) {
-                    let Some(pixel) = pixel_of(v, p) else {
-                        continue;
-                    };
-                    if !hull.clear_path(scene, p, &v.camera.pose.center()) {
-                        continue;
-                    }
-                    s.views += 1;
-                    let r = self.tolerance_px + projected_px(v, p, 0.5 * hull.cell);
-                    let on_edge = f64::from(edge_dist[pixel]) <= r;
-                    looks.push(((v.camera.pose.center() - p).normalize(), on_edge));
+                let looks = self.looks(scene, &hull, &edge_dist, p, 0.0);
+                Seen {
+                    views: looks.len(),
+                    weighted: square_share(&looks),
                 }
-                s.weighted = square_share(&looks);
-                s
             })
             .collect();
         // Verdicts of the tested pixels; a candidate just outside its view's mask follows the

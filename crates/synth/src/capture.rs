@@ -230,17 +230,9 @@ fn unit_sphere(
     object: &SynthObject,
     to_capture: &Similarity,
 ) -> Result<(nalgebra::Point3<f64>, f64), SynthError> {
-    let mut lo = nalgebra::Point3::from([f64::INFINITY; 3]);
-    let mut hi = nalgebra::Point3::from([f64::NEG_INFINITY; 3]);
-    for p in &object.mesh.vertices {
-        lo = lo.inf(p);
-        hi = hi.sup(p);
-    }
-    if lo.x > hi.x {
-        return Err(SynthError::BadOptions {
-            detail: "the object has no mesh to centre the unit sphere on".into(),
-        });
-    }
+    let (lo, hi) = object.mesh.bounds().ok_or_else(|| SynthError::BadOptions {
+        detail: "the object has no mesh to centre the unit sphere on".into(),
+    })?;
     let centre = to_capture.apply(&nalgebra::center(&lo, &hi));
     Ok((centre, 0.55 * (hi - lo).norm() * to_capture.scale))
 }
