@@ -887,6 +887,63 @@ impl Graph {
         out
     }
 
+    /// Junctions whose curves all follow straight runs of points move to
+    /// where those runs' lines meet, up to `reach` away: at an acute corner
+    /// the field merges the two edges into one blob of points short of the
+    /// tip, the refinement pulls the shared end into it, and the lines then
+    /// bow into cubics.
+    fn place_line_corners(&mut self, targets: &[P3], owned: &[Vec<u32>], reach: f64) {
+        for ji in 0..self.junctions.len() {
+            let Some(j) = &self.junctions[ji] else {
+                continue;
+            };
+            if j.ends.len() < 2 {
+                continue;
+            }
+            let mut lines = Vec::with_capacity(j.ends.len());
+            for &(c, e) in &j.ends {
+                let Some(cv) = &self.curves[c] else { break };
+                // A curve with both ends here is no straight edge.
+                if j.ends.contains(&(c, !e)) {
+                    break;
+                }
+                match straight_run(cv, targets, &owned[c]) {
+                    Some(l) => lines.push(l),
+                    None => break,
+                }
+            }
+            if lines.len() < j.ends.len() {
+                continue;
+            }
+            let Some(m) = lines_meet(&lines) else {
+                continue;
+            };
+            if dist2(&m, &j.position) > reach * reach
+                || !j.ends.iter().all(|&(c, e)| {
+                    // No curve turns back or shrinks to under half.
+                    self.curves[c].is_some_and(|cv| {
+                        let (p, f) = (end_point(&cv, e), end_point(&cv, !e));
+                        let v = sub(&p, &f);
+                        dot(&sub(&m, &f), &v) >= 0.5 * dot(&v, &v)
+                    })
+                })
+            {
+                continue;
+            }
+            let ends = j.ends.clone();
+            for &(c, e) in &ends {
+                self.snap(c, e, m);
+                // The inner control points follow the moved end.
+                if let Some(cv) = self.curves[c] {
+                    self.curves[c] = Some(polish_inner(cv, targets, &owned[c]));
+                }
+            }
+            if let Some(j) = &mut self.junctions[ji] {
+                j.position = m;
+            }
+        }
+    }
+
     /// Stage 2 again on the live curves, each junction's ends tied together.
     fn refine(
         &mut self,
@@ -949,7 +1006,7 @@ impl Graph {
     /// does (`arc_tol`); arcs of one circle meeting in two-curve junctions
     /// then merge into longer arcs and circles.
     fn finish(
-        self,
+        mut self,
         targets: &[P3],
         radius: f64,
         line_tol: Option<f64>,
@@ -962,6 +1019,9 @@ impl Graph {
         } else {
             vec![Vec::new(); self.curves.len()]
         };
+        if line_tol.is_some() {
+            self.place_line_corners(targets, &owned, reach);
+        }
         let mut pieces: Vec<Option<Piece>> = self
             .curves
             .par_iter()
@@ -1064,6 +1124,107 @@ fn choose_piece(
         return Piece::Arc(a);
     }
     Piece::Cubic(*c)
+}
+
+/// Points a straight run's line may leave at most, as an RMS (spacings).
+const RUN_RMS: f64 = 0.5;
+/// Smallest share of a curve's points on its straight run.
+const RUN_SHARE: f64 = 0.7;
+/// Smallest share of a curve's chord a straight run spans.
+const RUN_SPAN: f64 = 0.7;
+/// Cosine of the largest angle between a straight run and the curve's chord
+/// (10 degrees).
+const RUN_COS: f64 = 0.985;
+/// Fewest points of a straight run.
+const RUN_POINTS: usize = 8;
+/// Lines meet only if the least eigenvalue of their normal equations is at
+/// least this (two lines: 1 - cos of their angle, here 20 degrees).
+const MEET_CONDITION: f64 = 0.06;
+/// Farthest (spacings) a line may pass from the meeting point.
+const MEET_OFF: f64 = 1.5;
+
+/// The line (a point on it, its unit direction) the points `owned` of a curve
+/// follow, when they follow one: a principal axis refitted twice on the
+/// points near it (dropping a blob where edges merge), which must hold
+/// [`RUN_SHARE`] of them within [`RUN_RMS`], span [`RUN_SPAN`] of the
+/// curve's chord and run within 10 degrees of it.
+fn straight_run(c: &[P3; 4], targets: &[P3], owned: &[u32]) -> Option<(P3, P3)> {
+    if owned.len() < RUN_POINTS {
+        return None;
+    }
+    let off2 = |p: &P3, o: &P3, d: &P3| {
+        let v = sub(p, o);
+        let a = dot(&v, d);
+        (dot(&v, &v) - a * a).max(0.0)
+    };
+    let mut m = Moments::default();
+    for &i in owned {
+        m.add(&targets[i as usize]);
+    }
+    let (mut o, mut d, _) = m.pca()?;
+    let mut kept = owned.len();
+    let mut sq = 0.0;
+    for band in [1.5, 1.0] {
+        let mut m = Moments::default();
+        sq = 0.0;
+        for &i in owned {
+            let p = &targets[i as usize];
+            let e = off2(p, &o, &d);
+            if e <= band * band {
+                m.add(p);
+                sq += e;
+            }
+        }
+        kept = m.count();
+        if kept < RUN_POINTS {
+            return None;
+        }
+        (o, d, _) = m.pca()?;
+    }
+    let rms = (sq / kept as f64).sqrt();
+    // The run spans the curve and runs along it (its ends may be off the
+    // line: that is what is being mended).
+    let chord = sub(&c[3], &c[0]);
+    let len = norm(&chord);
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for &i in owned {
+        let p = &targets[i as usize];
+        if off2(p, &o, &d) <= 1.0 {
+            let t = dot(&sub(p, &o), &d);
+            lo = lo.min(t);
+            hi = hi.max(t);
+        }
+    }
+    let along = len > 0.0 && dot(&chord, &d).abs() >= RUN_COS * len && hi - lo >= RUN_SPAN * len;
+    (rms <= RUN_RMS && kept as f64 >= RUN_SHARE * owned.len() as f64 && along).then_some((o, d))
+}
+
+/// Least-squares meeting point of lines (point, unit direction), when they
+/// are far enough from parallel ([`MEET_CONDITION`]) and each passes within
+/// [`MEET_OFF`] of it.
+fn lines_meet(lines: &[(P3, P3)]) -> Option<P3> {
+    let mut a = nalgebra::Matrix3::<f64>::zeros();
+    let mut rhs = nalgebra::Vector3::<f64>::zeros();
+    for (o, d) in lines {
+        let d = nalgebra::Vector3::from(*d);
+        let proj = nalgebra::Matrix3::identity() - d * d.transpose();
+        a += proj;
+        rhs += proj * nalgebra::Vector3::from(*o);
+    }
+    let least = a.symmetric_eigen().eigenvalues.min();
+    if !(least >= MEET_CONDITION) {
+        return None;
+    }
+    let x = a.lu().solve(&rhs)?;
+    let m = [x.x, x.y, x.z];
+    lines
+        .iter()
+        .all(|(o, d)| {
+            let v = sub(&m, o);
+            let t = dot(&v, d);
+            dot(&v, &v) - t * t <= MEET_OFF * MEET_OFF
+        })
+        .then_some(m)
 }
 
 /// A fold (a curve from a junction back to it) within this many spacings
@@ -1188,6 +1349,85 @@ mod tests {
         assert!(norm(&j.position) < 0.1, "{:?}", j.position);
         assert!(out.curves.iter().all(|c| matches!(c, Piece::Line(_))));
         assert_eq!(out.closed_chains(), 0);
+    }
+
+    #[test]
+    fn a_junction_short_of_an_acute_tip_moves_to_where_the_lines_meet() {
+        // A star's tip at the origin: two edges 36 degrees apart and a third
+        // along z. The points lie on the edges, with a blob where the two
+        // merge near the tip; the curves end in a junction 4 spacings short
+        // of it, bowed towards the blob.
+        let (c18, s18) = (18f64.to_radians().cos(), 18f64.to_radians().sin());
+        let (u, w) = ([c18, s18, 0.0], [c18, -s18, 0.0]);
+        let mut pts: Vec<P3> = (0..=120)
+            .flat_map(|i| {
+                let f = i as f64 * 0.5;
+                [scale(&u, f), scale(&w, f), [0.0, 0.0, f]]
+            })
+            .collect();
+        pts.extend((0..12).map(|i| [2.0 + i as f64 * 0.5, 0.0, 0.0]));
+        let short = [4.0, 0.0, 0.0];
+        let bowed = |far: P3| {
+            let d = sub(&short, &far);
+            let mid = |t: f64| add(&add(&far, &scale(&d, t)), &[2.0, 0.0, 0.0]);
+            [far, mid(1.0 / 3.0), mid(2.0 / 3.0), short]
+        };
+        let curves = vec![
+            bowed(scale(&u, 60.0)),
+            bowed(scale(&w, 60.0)),
+            straight([0.0, 0.0, 60.0], [4.0, 0.0, 1.0]),
+        ];
+        let g = Graph::build(curves.clone(), 4.0, 8.0);
+        assert_eq!(g.junctions.iter().flatten().count(), 1);
+        let out = g.finish(&pts, 3.0, Some(0.05), Some(0.05), Some(0.1), [8.0, 32.0]);
+        assert_eq!(out.junctions.len(), 1);
+        let j = &out.junctions[0];
+        assert_eq!(j.ends.len(), 3);
+        // Within a spacing of the tip (the points' own spread there).
+        assert!(norm(&j.position) < 1.0, "{:?}", j.position);
+        assert_eq!(out.curves.len(), 3);
+        assert!(
+            out.curves.iter().all(|c| matches!(c, Piece::Line(_))),
+            "{:?}",
+            out.curves
+        );
+        // Without a line tolerance nothing is chosen or moved.
+        let g = Graph::build(curves, 4.0, 8.0);
+        let out = g.finish(&pts, 3.0, None, None, None, [8.0, 32.0]);
+        assert!(norm(&sub(&out.junctions[0].position, &short)) < 1.5);
+    }
+
+    #[test]
+    fn a_junction_of_a_curved_edge_stays_with_its_points() {
+        // A quarter circle of radius 30 meeting a line at right angles at
+        // (30, 0, 0): the arc's points follow no line, so the junction is
+        // left where the ends meet.
+        let mut pts: Vec<P3> = (0..=94)
+            .map(|i| {
+                let a = i as f64 / 94.0 * std::f64::consts::FRAC_PI_2;
+                [30.0 * a.cos(), 30.0 * a.sin(), 0.0]
+            })
+            .collect();
+        pts.extend((1..=60).map(|i| [30.0, 0.0, i as f64 * 0.5]));
+        let k = 4.0 / 3.0 * (std::f64::consts::FRAC_PI_8).tan();
+        let arc = [
+            [0.0, 30.0, 0.0],
+            [30.0 * k, 30.0, 0.0],
+            [30.0, 30.0 * k, 0.0],
+            [30.0, 0.0, 0.0],
+        ];
+        let curves = vec![arc, straight([30.0, 0.0, 30.0], [30.0, 0.0, 0.0])];
+        let out = Graph::build(curves, 4.0, 8.0).finish(
+            &pts,
+            3.0,
+            Some(0.05),
+            Some(0.05),
+            Some(0.1),
+            [8.0, 32.0],
+        );
+        assert_eq!(out.junctions.len(), 1);
+        let p = out.junctions[0].position;
+        assert!(norm(&sub(&p, &[30.0, 0.0, 0.0])) < 0.5, "{p:?}");
     }
 
     fn straight(a: P3, b: P3) -> [P3; 4] {
