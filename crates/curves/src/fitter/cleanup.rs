@@ -944,6 +944,44 @@ impl Graph {
         }
     }
 
+    /// Cubics bent round a corner become two straight cubics meeting there
+    /// in a new junction (see [`split_bent_cubic`]); their points go to the
+    /// nearer one.
+    fn split_bent(&mut self, targets: &[P3], owned: &mut Vec<Vec<u32>>, reach: f64) {
+        for i in 0..self.curves.len() {
+            let Some(c) = self.curves[i] else { continue };
+            let Some([l, r]) = split_bent_cubic(&c, targets, &owned[i], reach) else {
+                continue;
+            };
+            let k = self.curves.len();
+            self.curves[i] = Some(straight_cubic(&l));
+            self.curves.push(Some(straight_cubic(&r)));
+            let (mine, theirs): (Vec<u32>, Vec<u32>) = owned[i].iter().partition(|&&t| {
+                let p = &targets[t as usize];
+                seg_dist2(p, &l[0], &l[1]) <= seg_dist2(p, &r[0], &r[1])
+            });
+            owned[i] = mine;
+            owned.push(theirs);
+            let far = self.at[i][1];
+            if let Some(ji) = far
+                && let Some(j) = &mut self.junctions[ji]
+            {
+                for e in &mut j.ends {
+                    if *e == (i, true) {
+                        *e = (k, true);
+                    }
+                }
+            }
+            let ji = self.junctions.len();
+            self.junctions.push(Some(JunctionOut {
+                position: l[1],
+                ends: vec![(i, true), (k, false)],
+            }));
+            self.at[i][1] = Some(ji);
+            self.at.push([Some(ji), far]);
+        }
+    }
+
     /// Stage 2 again on the live curves, each junction's ends tied together.
     fn refine(
         &mut self,
@@ -1020,6 +1058,7 @@ impl Graph {
             vec![Vec::new(); self.curves.len()]
         };
         if line_tol.is_some() {
+            self.split_bent(targets, &mut owned, reach);
             self.place_line_corners(targets, &owned, reach);
         }
         let mut pieces: Vec<Option<Piece>> = self
@@ -1149,27 +1188,65 @@ const MEET_OFF: f64 = 1.5;
 /// [`RUN_SHARE`] of them within [`RUN_RMS`], span [`RUN_SPAN`] of the
 /// curve's chord and run within 10 degrees of it.
 fn straight_run(c: &[P3; 4], targets: &[P3], owned: &[u32]) -> Option<(P3, P3)> {
-    if owned.len() < RUN_POINTS {
+    let pts: Vec<P3> = owned.iter().map(|&i| targets[i as usize]).collect();
+    let run = line_fit(&pts)?;
+    let (o, d) = (run.origin, run.dir);
+    // The run spans the curve and runs along it (its ends may be off the
+    // line: that is what is being mended).
+    let chord = sub(&c[3], &c[0]);
+    let len = norm(&chord);
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for p in &pts {
+        if off_line2(p, &o, &d) <= 1.0 {
+            let t = dot(&sub(p, &o), &d);
+            lo = lo.min(t);
+            hi = hi.max(t);
+        }
+    }
+    let along = len > 0.0 && dot(&chord, &d).abs() >= RUN_COS * len && hi - lo >= RUN_SPAN * len;
+    (run.is_straight(pts.len()) && along).then_some((o, d))
+}
+
+/// Squared distance from `p` to the line through `o` along unit `d`.
+fn off_line2(p: &P3, o: &P3, d: &P3) -> f64 {
+    let v = sub(p, o);
+    let a = dot(&v, d);
+    (dot(&v, &v) - a * a).max(0.0)
+}
+
+/// A line fitted to points: a principal axis refitted twice on the points
+/// near it (dropping a blob where edges merge).
+struct RunFit {
+    origin: P3,
+    dir: P3,
+    /// RMS distance of the points kept in the last band.
+    rms: f64,
+    kept: usize,
+}
+
+impl RunFit {
+    /// [`RUN_SHARE`] of `of` points kept, within [`RUN_RMS`].
+    fn is_straight(&self, of: usize) -> bool {
+        self.rms <= RUN_RMS && self.kept as f64 >= RUN_SHARE * of as f64
+    }
+}
+
+fn line_fit(pts: &[P3]) -> Option<RunFit> {
+    if pts.len() < RUN_POINTS {
         return None;
     }
-    let off2 = |p: &P3, o: &P3, d: &P3| {
-        let v = sub(p, o);
-        let a = dot(&v, d);
-        (dot(&v, &v) - a * a).max(0.0)
-    };
     let mut m = Moments::default();
-    for &i in owned {
-        m.add(&targets[i as usize]);
+    for p in pts {
+        m.add(p);
     }
     let (mut o, mut d, _) = m.pca()?;
-    let mut kept = owned.len();
+    let mut kept = 0;
     let mut sq = 0.0;
-    for band in [1.5, 1.0] {
+    for band in [1.5f64, 1.0] {
         let mut m = Moments::default();
         sq = 0.0;
-        for &i in owned {
-            let p = &targets[i as usize];
-            let e = off2(p, &o, &d);
+        for p in pts {
+            let e = off_line2(p, &o, &d);
             if e <= band * band {
                 m.add(p);
                 sq += e;
@@ -1181,22 +1258,109 @@ fn straight_run(c: &[P3; 4], targets: &[P3], owned: &[u32]) -> Option<(P3, P3)> 
         }
         (o, d, _) = m.pca()?;
     }
-    let rms = (sq / kept as f64).sqrt();
-    // The run spans the curve and runs along it (its ends may be off the
-    // line: that is what is being mended).
-    let chord = sub(&c[3], &c[0]);
-    let len = norm(&chord);
-    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-    for &i in owned {
-        let p = &targets[i as usize];
-        if off2(p, &o, &d) <= 1.0 {
-            let t = dot(&sub(p, &o), &d);
-            lo = lo.min(t);
-            hi = hi.max(t);
+    Some(RunFit {
+        origin: o,
+        dir: d,
+        rms: (sq / kept as f64).sqrt(),
+        kept,
+    })
+}
+
+/// The straight cubic from `l[0]` to `l[1]`.
+fn straight_cubic(l: &[P3; 2]) -> [P3; 4] {
+    let d = sub(&l[1], &l[0]);
+    [
+        l[0],
+        add(&l[0], &scale(&d, 1.0 / 3.0)),
+        add(&l[0], &scale(&d, 2.0 / 3.0)),
+        l[1],
+    ]
+}
+
+/// Smallest turn (degrees) at a corner inside a cubic that
+/// [`split_bent_cubic`] splits.
+const BENT_ANGLE: f64 = 30.0;
+/// Largest turn (degrees) between the two halves of one straight run there.
+const RUN_HALVES_ANGLE: f64 = 6.0;
+
+/// Two lines for a cubic bent round a corner: its points `owned`, in the
+/// order of travel, split into two straight runs (see [`RunFit`]) that turn
+/// by [`BENT_ANGLE`] or more and meet within `reach` of the points at the
+/// split, each straight in both its halves (an arc's halves turn), with the
+/// cubic's ends on them. Stage 2 rounds such corners too widely for
+/// [`split_corners`] to see a turn within its window.
+fn split_bent_cubic(
+    c: &[P3; 4],
+    targets: &[P3],
+    owned: &[u32],
+    reach: f64,
+) -> Option<[[P3; 2]; 2]> {
+    if owned.len() < 4 * RUN_POINTS {
+        return None;
+    }
+    let samples = dense(c);
+    let tree = KdIndex::new(&samples);
+    let mut order: Vec<(usize, P3)> = owned
+        .iter()
+        .filter_map(|&i| {
+            let p = targets[i as usize];
+            tree.nearest(&p).map(|(k, _)| (k, p))
+        })
+        .collect();
+    order.sort_by_key(|x| x.0);
+    let pts: Vec<P3> = order.iter().map(|x| x.1).collect();
+    let n = pts.len();
+    // The split with the least squared distance to the two principal axes
+    // (n times the two smaller eigenvalues), from running moments.
+    let mut left = vec![Moments::default(); n + 1];
+    for k in 0..n {
+        left[k + 1] = left[k];
+        left[k + 1].add(&pts[k]);
+    }
+    let mut right = vec![Moments::default(); n + 1];
+    for k in (0..n).rev() {
+        right[k] = right[k + 1];
+        right[k].add(&pts[k]);
+    }
+    let cost = |m: &Moments| m.pca().map(|(_, _, ev)| m.count() as f64 * (ev[1] + ev[2]));
+    let mut best: Option<(f64, usize)> = None;
+    for b in 2 * RUN_POINTS..=n - 2 * RUN_POINTS {
+        if let (Some(l), Some(r)) = (cost(&left[b]), cost(&right[b]))
+            && best.is_none_or(|x| l + r < x.0)
+        {
+            best = Some((l + r, b));
         }
     }
-    let along = len > 0.0 && dot(&chord, &d).abs() >= RUN_COS * len && hi - lo >= RUN_SPAN * len;
-    (rms <= RUN_RMS && kept as f64 >= RUN_SHARE * owned.len() as f64 && along).then_some((o, d))
+    let (_, b) = best?;
+    let (a, z) = (&pts[..b], &pts[b..]);
+    let straight = |run: &[P3]| -> Option<RunFit> {
+        let f = line_fit(run)?;
+        if !f.is_straight(run.len()) {
+            return None;
+        }
+        let h = run.len() / 2;
+        let (p, q) = (line_fit(&run[..h])?, line_fit(&run[h..])?);
+        (dot(&p.dir, &q.dir).abs() >= RUN_HALVES_ANGLE.to_radians().cos()).then_some(f)
+    };
+    let (la, lz) = (straight(a)?, straight(z)?);
+    // Directions along travel.
+    let along = |f: &RunFit, run: &[P3]| {
+        let span = sub(&run[run.len() - 1], &run[0]);
+        if dot(&span, &f.dir) < 0.0 {
+            scale(&f.dir, -1.0)
+        } else {
+            f.dir
+        }
+    };
+    let (ua, uz) = (along(&la, a), along(&lz, z));
+    if dot(&ua, &uz) > BENT_ANGLE.to_radians().cos() {
+        return None;
+    }
+    let m = lines_meet(&[(la.origin, ua), (lz.origin, uz)])?;
+    let near = |p: &P3, q: &P3| dist2(p, q) <= reach * reach;
+    let on = |p: &P3, f: &RunFit| off_line2(p, &f.origin, &f.dir) <= MEET_OFF * MEET_OFF;
+    (near(&m, &pts[b - 1]) && near(&m, &pts[b]) && on(&c[0], &la) && on(&c[3], &lz))
+        .then_some([[c[0], m], [m, c[3]]])
 }
 
 /// Least-squares meeting point of lines (point, unit direction), when they
@@ -1428,6 +1592,76 @@ mod tests {
         assert_eq!(out.junctions.len(), 1);
         let p = out.junctions[0].position;
         assert!(norm(&sub(&p, &[30.0, 0.0, 0.0])) < 0.5, "{p:?}");
+    }
+
+    #[test]
+    fn a_cubic_rounded_round_a_corner_becomes_two_lines() {
+        // Points along an L with its corner at (40, 0, 0), and the cubic
+        // that fits them best (as stage 2 leaves one that started on one
+        // edge and slid round onto the next): it cuts the corner.
+        let mut pts: Vec<P3> = (0..=80).map(|i| [i as f64 * 0.5, 0.0, 0.0]).collect();
+        pts.extend((1..=80).map(|i| [40.0, i as f64 * 0.5, 0.0]));
+        let c = fit_cubic(&pts, pts[0], pts[160], 5).expect("a cubic");
+        let bow = sample(&c, 200)
+            .map(|p| norm(&sub(&p, &[40.0, 0.0, 0.0])))
+            .fold(f64::INFINITY, f64::min);
+        assert!(bow > 2.0, "{bow}");
+        let all: Vec<u32> = (0..pts.len() as u32).collect();
+        let [l, r] = split_bent_cubic(&c, &pts, &all, 8.0).expect("a corner");
+        assert!(norm(&sub(&l[1], &[40.0, 0.0, 0.0])) < 0.5, "{l:?}");
+        assert_eq!(l[1], r[0]);
+        assert_eq!((l[0], r[1]), (c[0], c[3]));
+        // Through the clean-up's last step: two lines in one junction.
+        let out = Graph::build(vec![c], 4.0, 8.0).finish(
+            &pts,
+            3.0,
+            Some(0.05),
+            Some(0.05),
+            Some(0.1),
+            [8.0, 32.0],
+        );
+        assert_eq!(out.curves.len(), 2, "{:?}", out.curves);
+        assert!(out.curves.iter().all(|c| matches!(c, Piece::Line(_))));
+        assert_eq!(out.junctions.len(), 1);
+        assert!(norm(&sub(&out.junctions[0].position, &[40.0, 0.0, 0.0])) < 0.5);
+    }
+
+    #[test]
+    fn an_arc_is_not_split_into_two_lines() {
+        // A quarter circle of radius 40 and its cubic: both halves of its
+        // points turn, so no corner.
+        let pts: Vec<P3> = (0..=125)
+            .map(|i| {
+                let a = i as f64 / 125.0 * std::f64::consts::FRAC_PI_2;
+                [40.0 * a.cos(), 40.0 * a.sin(), 0.0]
+            })
+            .collect();
+        let k = 40.0 * 4.0 / 3.0 * (std::f64::consts::FRAC_PI_8).tan();
+        let c = [
+            [40.0, 0.0, 0.0],
+            [40.0, k, 0.0],
+            [k, 40.0, 0.0],
+            [0.0, 40.0, 0.0],
+        ];
+        let all: Vec<u32> = (0..pts.len() as u32).collect();
+        assert!(split_bent_cubic(&c, &pts, &all, 8.0).is_none());
+        // Nor a wide one: 60 degrees of radius 80.
+        let pts: Vec<P3> = (0..=168)
+            .map(|i| {
+                let a = i as f64 / 168.0 * std::f64::consts::FRAC_PI_3;
+                [80.0 * a.cos(), 80.0 * a.sin(), 0.0]
+            })
+            .collect();
+        let h = 80.0 * 4.0 / 3.0 * (std::f64::consts::PI / 12.0).tan();
+        let (ca, sa) = (60f64.to_radians().cos(), 60f64.to_radians().sin());
+        let c = [
+            [80.0, 0.0, 0.0],
+            [80.0, h, 0.0],
+            [80.0 * ca + h * sa, 80.0 * sa - h * ca, 0.0],
+            [80.0 * ca, 80.0 * sa, 0.0],
+        ];
+        let all: Vec<u32> = (0..pts.len() as u32).collect();
+        assert!(split_bent_cubic(&c, &pts, &all, 8.0).is_none());
     }
 
     fn straight(a: P3, b: P3) -> [P3; 4] {
