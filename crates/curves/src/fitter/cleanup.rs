@@ -275,6 +275,17 @@ pub(crate) fn run(
     if cfg.refine_steps > 0 {
         graph.refine(refine_targets, cfg, stage2, seed, progress);
     }
+    // 7. Straight runs of points no curve explains (a short edge stage 1
+    //     found no line for) become lines, joined like the rest.
+    if let Some(min_points) = cfg.missed_run_points
+        && graph.add_missed_runs(targets, cfg.support_radius, min_points)
+    {
+        graph.join_free_ends(
+            cfg.junction_radius,
+            cfg.supported_reach.max(cfg.join_reach),
+            Some(&KdIndex::new(targets)),
+        );
+    }
     graph.finish(
         targets,
         cfg.support_radius,
@@ -982,6 +993,71 @@ impl Graph {
         }
     }
 
+    /// Adds a straight cubic for each straight run (see [`RunFit`]) of at
+    /// least `min_points` targets farther than `radius` from every curve:
+    /// the targets linked by gaps under [`MISSED_LINK`] into groups, each
+    /// group's run [`MISSED_EXTENT`] long or more with no gap along it over
+    /// [`MISSED_LINK`]. Whether any was added.
+    fn add_missed_runs(&mut self, targets: &[P3], radius: f64, min_points: usize) -> bool {
+        let samples: Vec<P3> = self
+            .curves
+            .iter()
+            .flatten()
+            .flat_map(|c| dense(c))
+            .collect();
+        if samples.is_empty() {
+            return false;
+        }
+        let tree = KdIndex::new(&samples);
+        let r2 = radius * radius;
+        let missed: Vec<P3> = targets
+            .par_iter()
+            .filter(|p| tree.nearest(p).is_none_or(|(_, d2)| d2 > r2))
+            .copied()
+            .collect();
+        if missed.len() < min_points || missed.len() > MISSED_MAX {
+            return false;
+        }
+        // Single linkage.
+        let mut uf = UnionFind::new(missed.len());
+        let l2 = MISSED_LINK * MISSED_LINK;
+        for a in 0..missed.len() {
+            for b in a + 1..missed.len() {
+                if dist2(&missed[a], &missed[b]) <= l2 {
+                    uf.union(a, b);
+                }
+            }
+        }
+        let mut groups: Vec<Vec<P3>> = vec![Vec::new(); missed.len()];
+        for (a, p) in missed.iter().enumerate() {
+            groups[uf.find(a)].push(*p);
+        }
+        let mut added = false;
+        for g in groups.iter().filter(|g| g.len() >= min_points) {
+            let Some(run) = line_fit(g) else { continue };
+            if !run.is_straight(g.len()) || run.kept < min_points {
+                continue;
+            }
+            let mut ts: Vec<f64> = g
+                .iter()
+                .filter(|p| off_line2(p, &run.origin, &run.dir) <= 1.0)
+                .map(|p| dot(&sub(p, &run.origin), &run.dir))
+                .collect();
+            ts.sort_by(f64::total_cmp);
+            let (Some(&lo), Some(&hi)) = (ts.first(), ts.last()) else {
+                continue;
+            };
+            if hi - lo < MISSED_EXTENT || ts.windows(2).any(|w| w[1] - w[0] > MISSED_LINK) {
+                continue;
+            }
+            let at = |t: f64| add(&run.origin, &scale(&run.dir, t));
+            self.curves.push(Some(straight_cubic(&[at(lo), at(hi)])));
+            self.at.push([None, None]);
+            added = true;
+        }
+        added
+    }
+
     /// Stage 2 again on the live curves, each junction's ends tied together.
     fn refine(
         &mut self,
@@ -1265,6 +1341,13 @@ fn line_fit(pts: &[P3]) -> Option<RunFit> {
         kept,
     })
 }
+
+/// Largest gap (spacings) inside a group of missed points, and along its run.
+const MISSED_LINK: f64 = 4.0;
+/// Shortest run of missed points that becomes a line (spacings).
+const MISSED_EXTENT: f64 = 8.0;
+/// More missed points than this are not searched (noise, not a missed edge).
+const MISSED_MAX: usize = 20_000;
 
 /// The straight cubic from `l[0]` to `l[1]`.
 fn straight_cubic(l: &[P3; 2]) -> [P3; 4] {
@@ -1662,6 +1745,64 @@ mod tests {
         ];
         let all: Vec<u32> = (0..pts.len() as u32).collect();
         assert!(split_bent_cubic(&c, &pts, &all, 8.0).is_none());
+    }
+
+    #[test]
+    fn a_short_edge_stage_one_missed_becomes_a_line() {
+        // A rectangle 60 x 30 spacings whose short edge at x = 60 has only
+        // 15 points, 1.5 apart (too few for stage 1), and no curve; the
+        // other three edges have curves ending in two two-curve junctions at
+        // (0,0) and (0,30), and free ends at (60,0) and (60,30).
+        let mut pts: Vec<P3> = (0..=120)
+            .flat_map(|i| [[i as f64 * 0.5, 0.0, 0.0], [i as f64 * 0.5, 30.0, 0.0]])
+            .collect();
+        pts.extend((1..60).map(|i| [0.0, i as f64 * 0.5, 0.0]));
+        pts.extend((0..15).map(|i| [60.0, 4.5 + i as f64 * 1.5, 0.0]));
+        let curves = vec![
+            straight([0.0, 0.0, 0.0], [60.0, 0.0, 0.0]),
+            straight([0.0, 30.0, 0.0], [60.0, 30.0, 0.0]),
+            straight([0.0, 0.0, 0.0], [0.0, 30.0, 0.0]),
+        ];
+        let mut g = Graph::build(curves.clone(), 4.0, 8.0);
+        assert!(g.add_missed_runs(&pts, 3.0, 12));
+        g.join_free_ends(4.0, 32.0, Some(&KdIndex::new(&pts)));
+        let out = g.finish(&pts, 3.0, Some(0.05), Some(0.05), Some(0.1), [8.0, 32.0]);
+        assert_eq!(out.curves.len(), 4, "{:?}", out.curves);
+        assert!(out.curves.iter().all(|c| matches!(c, Piece::Line(_))));
+        assert_eq!(out.junctions.len(), 4, "{:?}", out.junctions);
+        assert_eq!(out.closed_chains(), 1);
+        for corner in [[60.0, 0.0, 0.0], [60.0, 30.0, 0.0]] {
+            assert!(
+                out.junctions
+                    .iter()
+                    .any(|j| norm(&sub(&j.position, &corner)) < 1.0),
+                "{:?}",
+                out.junctions
+            );
+        }
+        // Fewer points than asked for: nothing is added.
+        let mut g = Graph::build(curves, 4.0, 8.0);
+        assert!(!g.add_missed_runs(&pts, 3.0, 16));
+    }
+
+    #[test]
+    fn scattered_points_add_no_line() {
+        // 2,000 points at random in a cube of 40 spacings beside one line,
+        // about 3 spacings apart: they link into groups, but none is a
+        // straight run.
+        use rand::Rng;
+        let mut rng = super::super::optim::rng(7, 0, 0);
+        let mut pts: Vec<P3> = (0..=80).map(|i| [i as f64 * 0.5, 0.0, 0.0]).collect();
+        pts.extend((0..2000).map(|_| {
+            [
+                rng.random_range(0.0..40.0),
+                rng.random_range(10.0..50.0),
+                rng.random_range(-20.0..20.0),
+            ]
+        }));
+        let mut g = Graph::build(vec![straight([0.0, 0.0, 0.0], [40.0, 0.0, 0.0])], 4.0, 8.0);
+        assert!(!g.add_missed_runs(&pts, 3.0, 12));
+        assert_eq!(g.curves.len(), 1);
     }
 
     fn straight(a: P3, b: P3) -> [P3; 4] {

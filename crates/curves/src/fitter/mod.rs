@@ -281,6 +281,11 @@ pub struct CleanupConfig {
     /// far (spacings) where the points run all the way there.
     #[serde(default = "default_supported_reach")]
     pub supported_reach: f64,
+    /// Targets farther than `support_radius` from every curve after the
+    /// merges that form a straight run of at least this many points become
+    /// a line (a short edge stage 1 found no line for); `None` adds none.
+    #[serde(default = "default_missed_run_points")]
+    pub missed_run_points: Option<usize>,
     /// Merge two curves meeting smoothly in a two-curve junction into one
     /// cubic if that raises the mean distance of the points they explain by
     /// at most this much (spacings); `None` never merges.
@@ -350,6 +355,11 @@ fn default_supported_reach() -> f64 {
     32.0
 }
 
+/// The missed-run size of [`CleanupConfig::default`] (points).
+fn default_missed_run_points() -> Option<usize> {
+    Some(12)
+}
+
 /// The arc tolerance of [`CleanupConfig::default`] (spacings).
 fn default_arc_tolerance() -> Option<f64> {
     Some(0.05)
@@ -370,6 +380,7 @@ impl Default for CleanupConfig {
             junction_radius: 4.0,
             join_reach: 8.0,
             supported_reach: default_supported_reach(),
+            missed_run_points: default_missed_run_points(),
             merge_tolerance: Some(0.1),
             smooth_angle: 35.0,
             line_tolerance: Some(0.05),
