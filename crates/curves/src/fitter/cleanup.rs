@@ -5,9 +5,9 @@ use rayon::prelude::*;
 
 use super::geom::{
     Moments, add, approx_length, cubic_tangent, fit_cubic, fit_cubic_from, norm, sample, scale,
-    seg_dist2, split_cubic, unit,
+    seg_dist2, split_cubic, straight_cubic, unit,
 };
-use super::index::{KdIndex, P3, dist2, dot, sub};
+use super::index::{Grid, KdIndex, P3, dist2, dot, sub};
 use super::optim::{Adam, Bundle, ChamferSpec, Layout, Targets, Work, chamfer_gradient};
 use super::{CleanupConfig, SampleCount, Stage2Config, arcs, lines};
 
@@ -260,11 +260,13 @@ pub(crate) fn run(
     curves = kept;
     // 4. Junctions, 5. smooth merges.
     let mut graph = Graph::build(curves, cfg.junction_radius, cfg.join_reach);
+    let target_tree = std::cell::OnceCell::new();
+    let target_tree = || target_tree.get_or_init(|| KdIndex::new(targets));
     if cfg.supported_reach > cfg.join_reach {
         graph.join_free_ends(
             cfg.junction_radius,
             cfg.supported_reach,
-            Some(&KdIndex::new(targets)),
+            Some(target_tree()),
         );
     }
     if let Some(tol) = cfg.merge_tolerance {
@@ -283,7 +285,7 @@ pub(crate) fn run(
         graph.join_free_ends(
             cfg.junction_radius,
             cfg.supported_reach.max(cfg.join_reach),
-            Some(&KdIndex::new(targets)),
+            Some(target_tree()),
         );
     }
     graph.finish(
@@ -690,19 +692,16 @@ impl Graph {
     /// the mean when that point is not within `radius` of it.
     fn meeting_point(&self, list: &[(usize, bool)], radius: f64) -> P3 {
         let mut m = Moments::default();
-        let mut a = nalgebra::Matrix3::<f64>::zeros();
-        let mut rhs = nalgebra::Vector3::<f64>::zeros();
+        let mut lines = Vec::with_capacity(list.len());
         for &(c, e) in list {
             let Some(cv) = &self.curves[c] else { continue };
             let p = end_point(cv, e);
             m.add(&p);
             if let Some(d) = outward(cv, e) {
-                let d = nalgebra::Vector3::from(d);
-                let proj = nalgebra::Matrix3::identity() - d * d.transpose();
-                a += proj;
-                rhs += proj * nalgebra::Vector3::from(p);
+                lines.push((p, d));
             }
         }
+        let (mut a, mut rhs) = normal_equations(&lines);
         let mean = m.mean();
         let lambda = 0.05 * list.len() as f64;
         a += nalgebra::Matrix3::identity() * lambda;
@@ -1020,13 +1019,13 @@ impl Graph {
         }
         // Single linkage.
         let mut uf = UnionFind::new(missed.len());
-        let l2 = MISSED_LINK * MISSED_LINK;
-        for a in 0..missed.len() {
-            for b in a + 1..missed.len() {
-                if dist2(&missed[a], &missed[b]) <= l2 {
+        let grid = Grid::new(&missed, MISSED_LINK);
+        for (a, p) in missed.iter().enumerate() {
+            grid.for_each_within(&missed, p, MISSED_LINK, |b, _| {
+                if b > a {
                     uf.union(a, b);
                 }
-            }
+            });
         }
         let mut groups: Vec<Vec<P3>> = vec![Vec::new(); missed.len()];
         for (a, p) in missed.iter().enumerate() {
@@ -1349,17 +1348,6 @@ const MISSED_EXTENT: f64 = 8.0;
 /// More missed points than this are not searched (noise, not a missed edge).
 const MISSED_MAX: usize = 20_000;
 
-/// The straight cubic from `l[0]` to `l[1]`.
-fn straight_cubic(l: &[P3; 2]) -> [P3; 4] {
-    let d = sub(&l[1], &l[0]);
-    [
-        l[0],
-        add(&l[0], &scale(&d, 1.0 / 3.0)),
-        add(&l[0], &scale(&d, 2.0 / 3.0)),
-        l[1],
-    ]
-}
-
 /// Smallest turn (degrees) at a corner inside a cubic that
 /// [`split_bent_cubic`] splits.
 const BENT_ANGLE: f64 = 30.0;
@@ -1450,14 +1438,7 @@ fn split_bent_cubic(
 /// are far enough from parallel ([`MEET_CONDITION`]) and each passes within
 /// [`MEET_OFF`] of it.
 fn lines_meet(lines: &[(P3, P3)]) -> Option<P3> {
-    let mut a = nalgebra::Matrix3::<f64>::zeros();
-    let mut rhs = nalgebra::Vector3::<f64>::zeros();
-    for (o, d) in lines {
-        let d = nalgebra::Vector3::from(*d);
-        let proj = nalgebra::Matrix3::identity() - d * d.transpose();
-        a += proj;
-        rhs += proj * nalgebra::Vector3::from(*o);
-    }
+    let (a, rhs) = normal_equations(lines);
     let least = a.symmetric_eigen().eigenvalues.min();
     if !(least >= MEET_CONDITION) {
         return None;
@@ -1466,12 +1447,22 @@ fn lines_meet(lines: &[(P3, P3)]) -> Option<P3> {
     let m = [x.x, x.y, x.z];
     lines
         .iter()
-        .all(|(o, d)| {
-            let v = sub(&m, o);
-            let t = dot(&v, d);
-            dot(&v, &v) - t * t <= MEET_OFF * MEET_OFF
-        })
+        .all(|(o, d)| off_line2(&m, o, d) <= MEET_OFF * MEET_OFF)
         .then_some(m)
+}
+
+/// The normal equations `A x = b` of the point nearest (least squares) to
+/// lines given as a point and a unit direction.
+fn normal_equations(lines: &[(P3, P3)]) -> (nalgebra::Matrix3<f64>, nalgebra::Vector3<f64>) {
+    let mut a = nalgebra::Matrix3::<f64>::zeros();
+    let mut rhs = nalgebra::Vector3::<f64>::zeros();
+    for (o, d) in lines {
+        let d = nalgebra::Vector3::from(*d);
+        let proj = nalgebra::Matrix3::identity() - d * d.transpose();
+        a += proj;
+        rhs += proj * nalgebra::Vector3::from(*o);
+    }
+    (a, rhs)
 }
 
 /// A fold (a curve from a junction back to it) within this many spacings
@@ -1568,19 +1559,10 @@ mod tests {
     #[test]
     fn ends_that_meet_share_a_junction_at_the_corner() {
         // Three lines stopping short of the corner (0,0,0).
-        let line = |a: P3, b: P3| {
-            let d = sub(&b, &a);
-            [
-                a,
-                add(&a, &scale(&d, 1.0 / 3.0)),
-                add(&a, &scale(&d, 2.0 / 3.0)),
-                b,
-            ]
-        };
         let curves = vec![
-            line([1.0, 0.0, 0.0], [20.0, 0.0, 0.0]),
-            line([0.0, 1.2, 0.0], [0.0, 20.0, 0.0]),
-            line([0.0, 0.0, 20.0], [0.0, 0.0, 0.8]),
+            straight([1.0, 0.0, 0.0], [20.0, 0.0, 0.0]),
+            straight([0.0, 1.2, 0.0], [0.0, 20.0, 0.0]),
+            straight([0.0, 0.0, 20.0], [0.0, 0.0, 0.8]),
         ];
         let g = Graph::build(curves, 4.0, 8.0);
         let pts: Vec<P3> = (1..20)
@@ -1589,7 +1571,7 @@ mod tests {
                 [[f, 0.0, 0.0], [0.0, f, 0.0], [0.0, 0.0, f]]
             })
             .collect();
-        let out = g.finish(&pts, 3.0, Some(0.05), Some(0.05), Some(0.1), [8.0, 32.0]);
+        let out = finish_default(g, &pts);
         assert_eq!(out.junctions.len(), 1);
         let j = &out.junctions[0];
         assert_eq!(j.ends.len(), 3);
@@ -1626,7 +1608,7 @@ mod tests {
         ];
         let g = Graph::build(curves.clone(), 4.0, 8.0);
         assert_eq!(g.junctions.iter().flatten().count(), 1);
-        let out = g.finish(&pts, 3.0, Some(0.05), Some(0.05), Some(0.1), [8.0, 32.0]);
+        let out = finish_default(g, &pts);
         assert_eq!(out.junctions.len(), 1);
         let j = &out.junctions[0];
         assert_eq!(j.ends.len(), 3);
@@ -1664,14 +1646,7 @@ mod tests {
             [30.0, 0.0, 0.0],
         ];
         let curves = vec![arc, straight([30.0, 0.0, 30.0], [30.0, 0.0, 0.0])];
-        let out = Graph::build(curves, 4.0, 8.0).finish(
-            &pts,
-            3.0,
-            Some(0.05),
-            Some(0.05),
-            Some(0.1),
-            [8.0, 32.0],
-        );
+        let out = finish_default(Graph::build(curves, 4.0, 8.0), &pts);
         assert_eq!(out.junctions.len(), 1);
         let p = out.junctions[0].position;
         assert!(norm(&sub(&p, &[30.0, 0.0, 0.0])) < 0.5, "{p:?}");
@@ -1695,14 +1670,7 @@ mod tests {
         assert_eq!(l[1], r[0]);
         assert_eq!((l[0], r[1]), (c[0], c[3]));
         // Through the clean-up's last step: two lines in one junction.
-        let out = Graph::build(vec![c], 4.0, 8.0).finish(
-            &pts,
-            3.0,
-            Some(0.05),
-            Some(0.05),
-            Some(0.1),
-            [8.0, 32.0],
-        );
+        let out = finish_default(Graph::build(vec![c], 4.0, 8.0), &pts);
         assert_eq!(out.curves.len(), 2, "{:?}", out.curves);
         assert!(out.curves.iter().all(|c| matches!(c, Piece::Line(_))));
         assert_eq!(out.junctions.len(), 1);
@@ -1766,7 +1734,7 @@ mod tests {
         let mut g = Graph::build(curves.clone(), 4.0, 8.0);
         assert!(g.add_missed_runs(&pts, 3.0, 12));
         g.join_free_ends(4.0, 32.0, Some(&KdIndex::new(&pts)));
-        let out = g.finish(&pts, 3.0, Some(0.05), Some(0.05), Some(0.1), [8.0, 32.0]);
+        let out = finish_default(g, &pts);
         assert_eq!(out.curves.len(), 4, "{:?}", out.curves);
         assert!(out.curves.iter().all(|c| matches!(c, Piece::Line(_))));
         assert_eq!(out.junctions.len(), 4, "{:?}", out.junctions);
@@ -1806,13 +1774,12 @@ mod tests {
     }
 
     fn straight(a: P3, b: P3) -> [P3; 4] {
-        let d = sub(&b, &a);
-        [
-            a,
-            add(&a, &scale(&d, 1.0 / 3.0)),
-            add(&a, &scale(&d, 2.0 / 3.0)),
-            b,
-        ]
+        straight_cubic(&[a, b])
+    }
+
+    /// The clean-up's last step with the default settings' values.
+    fn finish_default(g: Graph, pts: &[P3]) -> Cleaned {
+        g.finish(pts, 3.0, Some(0.05), Some(0.05), Some(0.1), [8.0, 32.0])
     }
 
     #[test]

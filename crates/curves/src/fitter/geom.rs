@@ -71,6 +71,17 @@ pub(crate) fn lerp(a: &P3, b: &P3, t: f64) -> P3 {
     ]
 }
 
+/// The straight cubic from `l[0]` to `l[1]` (inner points at thirds).
+pub(crate) fn straight_cubic(l: &[P3; 2]) -> [P3; 4] {
+    let d = sub(&l[1], &l[0]);
+    [
+        l[0],
+        add(&l[0], &scale(&d, 1.0 / 3.0)),
+        add(&l[0], &scale(&d, 2.0 / 3.0)),
+        l[1],
+    ]
+}
+
 pub(crate) fn norm(a: &P3) -> f64 {
     dot(a, a).sqrt()
 }

@@ -701,19 +701,7 @@ pub fn fit_with_progress(
         Some(cell) => optim::Targets::averaged(&targets, cell),
         None => optim::Targets::new(targets.clone()),
     };
-    let cubics: Vec<[P3; 4]> = s1
-        .lines
-        .iter()
-        .map(|l| {
-            let d = index::sub(&l[1], &l[0]);
-            [
-                l[0],
-                geom::add(&l[0], &geom::scale(&d, 1.0 / 3.0)),
-                geom::add(&l[0], &geom::scale(&d, 2.0 / 3.0)),
-                l[1],
-            ]
-        })
-        .collect();
+    let cubics: Vec<[P3; 4]> = s1.lines.iter().map(geom::straight_cubic).collect();
     let cubics = stage2::refine(
         &cubics,
         &stage2_targets,
