@@ -206,7 +206,7 @@ fn best_arc(p0: &P3, p3: &P3, through: &P3, targets: &[P3], idx: &[u32]) -> Opti
 
 /// Sum of squared distances from the points `idx` of `targets` to a curve
 /// given by dense samples.
-fn sample_rss(samples: &[P3], targets: &[P3], idx: &[u32]) -> f64 {
+pub(crate) fn sample_rss(samples: &[P3], targets: &[P3], idx: &[u32]) -> f64 {
     curve_distances(samples, targets, idx).map(|d| d * d).sum()
 }
 

@@ -9,7 +9,7 @@ use super::geom::{
 };
 use super::index::{Grid, KdIndex, P3, dist2, dot, sub};
 use super::optim::{Adam, Bundle, ChamferSpec, Layout, Targets, Work, chamfer_gradient};
-use super::{CleanupConfig, SampleCount, Stage2Config, arcs, lines};
+use super::{CleanupConfig, SampleCount, Stage2Config, arcs, chains, lines};
 
 /// A fitted curve in the normalised frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -1147,6 +1147,9 @@ impl Graph {
             })
             .collect();
         let mut junctions = self.junctions;
+        if line_tol.is_some() && arc_tol.is_some() {
+            chains::split_chains(&mut pieces, &mut junctions, &mut owned, targets);
+        }
         if let (Some(_), Some(tol)) = (line_tol, merge_tol) {
             lines::drop_loops(&mut pieces, &mut junctions, &mut owned, LOOP_NEAR);
             lines::drop_bridges(

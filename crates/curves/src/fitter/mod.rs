@@ -45,6 +45,7 @@
 //! depend on the number of threads.
 
 mod arcs;
+mod chains;
 mod cleanup;
 mod geom;
 mod index;
