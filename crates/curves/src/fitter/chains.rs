@@ -700,4 +700,16 @@ mod tests {
         split_chains(&mut pieces, &mut Vec::new(), &mut owned, &line);
         assert_eq!(pieces, vec![Some(Piece::Line([line[0], line[99]]))]);
     }
+
+    #[test]
+    fn a_path_scattering_over_a_spacing_is_left_alone() {
+        // The side and corner again, scattering 1.08 spacings about their
+        // cubic (as junk a field leaves does): no line or arc is sure there,
+        // although the segmentation and the criterion alone would take one.
+        let pts = side_and_corner(20.0, 1.0);
+        let c = fit_cubic(&pts, pts[0], *pts.last().unwrap(), 5).expect("a cubic");
+        let rss_cubic = rss(&dense(&c), &pts);
+        assert!(rss_cubic / pts.len() as f64 > 1.0);
+        assert!(line_arc_chain(&pts, c[0], c[3], rss_cubic, 4.0).is_none());
+    }
 }
