@@ -14,7 +14,8 @@
 use nalgebra::{Matrix3, Vector3};
 
 use super::arcs;
-use super::cleanup::{JunctionOut, Piece};
+use super::cleanup::{JunctionOut, Piece, reverse};
+use super::geom::Moments;
 use super::index::{KdIndex, P3, dot, sub};
 
 /// Fewest points of a chain piece.
@@ -165,30 +166,12 @@ pub(crate) fn line_arc_chain(
     }
     let tol2 = (PIECE_RMS * PIECE_RMS).max(SCATTER * SCATTER * sigma2);
     // The points' plane and 2D coordinates in it.
-    let mean = pts.iter().fold([0.0; 3], |m, p| {
-        [
-            m[0] + p[0] / n as f64,
-            m[1] + p[1] / n as f64,
-            m[2] + p[2] / n as f64,
-        ]
-    });
-    let cov = Matrix3::from_fn(|a, b| {
-        pts.iter()
-            .map(|p| (p[a] - mean[a]) * (p[b] - mean[b]))
-            .sum::<f64>()
-            / n as f64
-    });
-    let eig = cov.symmetric_eigen();
-    let mut order = [0usize, 1, 2];
-    order.sort_by(|&i, &j| eig.eigenvalues[j].total_cmp(&eig.eigenvalues[i]));
-    if eig.eigenvalues[order[2]].max(0.0) > tol2 {
+    let mut moments = Moments::default();
+    pts.iter().for_each(|p| moments.add(p));
+    let (mean, [e1, e2, normal], ev) = moments.axes()?;
+    if ev[2] > tol2 {
         return None;
     }
-    let axis = |k: usize| -> P3 {
-        let v = eig.eigenvectors.column(order[k]);
-        [v[0], v[1], v[2]]
-    };
-    let (e1, e2) = (axis(0), axis(1));
     let flat: Vec<[f64; 2]> = pts
         .iter()
         .map(|p| {
@@ -334,7 +317,7 @@ pub(crate) fn line_arc_chain(
     let off = |fit: &Fit, a: usize, b: usize, p: &P3| -> f64 {
         let d = sub(p, &mean);
         let q = [dot(&d, &e1), dot(&d, &e2)];
-        let across = dot(&d, &axis(2));
+        let across = dot(&d, &normal);
         let on = onto(fit, a, b, q);
         ((q[0] - on[0]).powi(2) + (q[1] - on[1]).powi(2) + across * across).sqrt()
     };
@@ -532,12 +515,13 @@ pub(crate) fn split_chains(
         {
             continue;
         }
+        let dense: Vec<Vec<P3>> = now.iter().map(Piece::dense).collect();
         let pts: Vec<P3> = path
             .iter()
-            .zip(&now)
-            .flat_map(|(&(p, _), piece)| ordered(&piece.dense(), targets, &owned[p]))
+            .zip(&dense)
+            .flat_map(|(&(p, _), d)| ordered(d, targets, &owned[p]))
             .collect();
-        let samples: Vec<P3> = now.iter().flat_map(Piece::dense).collect();
+        let samples = dense.concat();
         let (start, end) = (end_of(&now[0], false), end_of(&now[now.len() - 1], true));
         let Some(chain) = line_arc_chain(&pts, start, end, rss(&samples, &pts), dof(&now)) else {
             continue;
@@ -601,7 +585,7 @@ fn reversed(p: &Piece) -> Piece {
         Piece::Line(l) => Piece::Line([l[1], l[0]]),
         Piece::Arc(a) => Piece::Arc([a[2], a[1], a[0]]),
         Piece::Circle(a) => Piece::Circle([a[0], a[2], a[1]]),
-        Piece::Cubic(c) => Piece::Cubic([c[3], c[2], c[1], c[0]]),
+        Piece::Cubic(c) => Piece::Cubic(reverse(c)),
     }
 }
 

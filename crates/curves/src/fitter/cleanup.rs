@@ -1372,17 +1372,7 @@ fn split_bent_cubic(
     if owned.len() < 4 * RUN_POINTS {
         return None;
     }
-    let samples = dense(c);
-    let tree = KdIndex::new(&samples);
-    let mut order: Vec<(usize, P3)> = owned
-        .iter()
-        .filter_map(|&i| {
-            let p = targets[i as usize];
-            tree.nearest(&p).map(|(k, _)| (k, p))
-        })
-        .collect();
-    order.sort_by_key(|x| x.0);
-    let pts: Vec<P3> = order.iter().map(|x| x.1).collect();
+    let pts = chains::ordered(&dense(c), targets, owned);
     let n = pts.len();
     // The split with the least squared distance to the two principal axes
     // (n times the two smaller eigenvalues), from running moments.
@@ -1527,7 +1517,7 @@ fn mean_distance(targets: &[P3], idx: &[u32], tree: &KdIndex) -> f64 {
         / idx.len() as f64
 }
 
-fn reverse(c: &[P3; 4]) -> [P3; 4] {
+pub(crate) fn reverse(c: &[P3; 4]) -> [P3; 4] {
     [c[3], c[2], c[1], c[0]]
 }
 

@@ -36,6 +36,12 @@ impl Moments {
     /// Mean, principal direction (unit) and the covariance eigenvalues in
     /// decreasing order; `None` for fewer than two points.
     pub(crate) fn pca(&self) -> Option<(P3, P3, [f64; 3])> {
+        self.axes().map(|(m, axes, ev)| (m, axes[0], ev))
+    }
+
+    /// Mean, the covariance's unit eigenvectors and its eigenvalues, both in
+    /// decreasing order of the eigenvalues; `None` for fewer than two points.
+    pub(crate) fn axes(&self) -> Option<(P3, [P3; 3], [f64; 3])> {
         if self.n < 2.0 {
             return None;
         }
@@ -44,14 +50,17 @@ impl Moments {
         let eig = cov.symmetric_eigen();
         let mut order = [0usize, 1, 2];
         order.sort_by(|&i, &j| eig.eigenvalues[j].total_cmp(&eig.eigenvalues[i]));
-        let v = eig.eigenvectors.column(order[0]);
-        let norm = v.norm();
-        if !(norm > 0.0 && norm.is_finite()) {
-            return None;
+        let mut axes = [[0.0; 3]; 3];
+        for (axis, &k) in axes.iter_mut().zip(&order) {
+            let v = eig.eigenvectors.column(k);
+            let norm = v.norm();
+            if !(norm > 0.0 && norm.is_finite()) {
+                return None;
+            }
+            *axis = [v[0] / norm, v[1] / norm, v[2] / norm];
         }
-        let d = [v[0] / norm, v[1] / norm, v[2] / norm];
         let ev = order.map(|i| eig.eigenvalues[i].max(0.0));
-        Some((m, d, ev))
+        Some((m, axes, ev))
     }
 }
 
