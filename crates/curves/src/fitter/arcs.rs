@@ -447,6 +447,142 @@ pub(crate) fn merge_arcs(
     }
 }
 
+/// Points within this many spacings of an arc's circle carry its free ends
+/// on round the circle.
+const EXTEND_NEAR: f64 = 1.5;
+
+/// Largest gap (spacings, along the circle) an arc's extension crosses.
+const EXTEND_GAP: f64 = 3.0;
+
+/// Fewest points an extension must pass (its own or taken in).
+const EXTEND_POINTS: usize = 8;
+
+/// Most a free end's points may lie farther from the extended arc than from
+/// the arc before, on average (spacings): the extension must not bend it.
+const EXTEND_SLACK: f64 = 0.1;
+
+/// Carries the free ends (in no junction) of every arc on round its circle
+/// over the points that continue it: points within [`EXTEND_NEAR`] of the
+/// circle, no gap over [`EXTEND_GAP`] along it, owned by no line, arc or
+/// circle (a cubic that took them, or nothing). This closes circles whose
+/// points a cubic or the support test cut out, so that [`merge_arcs`] can
+/// join the arcs. Returns whether an arc changed.
+pub(crate) fn extend_free_arcs(
+    curves: &mut [Option<Piece>],
+    junctions: &[Option<JunctionOut>],
+    owned: &mut [Vec<u32>],
+    targets: &[P3],
+) -> bool {
+    const TAU: f64 = std::f64::consts::TAU;
+    let joined = joined_ends(curves.len(), junctions);
+    // Points held by a line, arc or circle stop an extension.
+    let mut held = vec![false; targets.len()];
+    let mut owner = vec![usize::MAX; targets.len()];
+    for (i, idx) in owned.iter().enumerate() {
+        let keeps = matches!(
+            curves[i],
+            Some(Piece::Line(_) | Piece::Arc(_) | Piece::Circle(_))
+        );
+        for &k in idx {
+            owner[k as usize] = i;
+            held[k as usize] |= keeps;
+        }
+    }
+    let mut changed = false;
+    for i in 0..curves.len() {
+        let Some(Piece::Arc(a)) = curves[i] else {
+            continue;
+        };
+        let free = [!joined[i][0], !joined[i][1]];
+        if !free[0] && !free[1] {
+            continue;
+        }
+        let Some(f) = frame(&a, false) else {
+            continue;
+        };
+        let full = CircleFrame { sweep: TAU, ..f };
+        let mine: std::collections::HashSet<u32> = owned[i].iter().copied().collect();
+        // Angles past the end (forward) and before the start (backward), of
+        // the points near the circle outside the arc.
+        // The arc's own points there carry it on without being taken again.
+        let mut ahead: Vec<(f64, u32, bool)> = targets
+            .iter()
+            .enumerate()
+            .filter_map(|(k, p)| {
+                let q = pt(p);
+                if full.distance(&q) > EXTEND_NEAR {
+                    return None;
+                }
+                let t = f.angle_of(&q);
+                let own = mine.contains(&(k as u32));
+                (t > f.sweep).then_some((t, k as u32, held[k] && !own))
+            })
+            .collect();
+        ahead.sort_by(|x, y| x.0.total_cmp(&y.0));
+        let step = EXTEND_GAP / f.radius;
+        // The room left round the circle, shared by both walks.
+        let room = 0.98 * TAU;
+        let mut end = f.sweep;
+        let mut taken: Vec<u32> = Vec::new();
+        let mut walked = 0;
+        if free[1] {
+            for &(t, k, h) in &ahead {
+                if h || t - end > step || t > room {
+                    break;
+                }
+                end = t;
+                walked += 1;
+                if !mine.contains(&k) {
+                    taken.push(k);
+                }
+            }
+        }
+        let mut start = 0.0;
+        if free[0] {
+            for &(t, k, h) in ahead.iter().rev() {
+                let t = t - TAU;
+                if h || start - t > step || end - t > room {
+                    break;
+                }
+                start = t;
+                walked += 1;
+                if !mine.contains(&k) {
+                    taken.push(k);
+                }
+            }
+        }
+        if walked < EXTEND_POINTS {
+            continue;
+        }
+        let at = |t: f64| p3(&(f.center + (f.e1 * t.cos() + f.e2 * t.sin()) * f.radius));
+        let ext = [at(start), at(0.5 * (start + end)), at(end)];
+        let Some(fe) = frame(&ext, false) else {
+            continue;
+        };
+        let mean = |fr: &CircleFrame, idx: &[u32]| {
+            idx.iter()
+                .map(|&k| fr.distance(&pt(&targets[k as usize])))
+                .sum::<f64>()
+                / idx.len().max(1) as f64
+        };
+        if mean(&fe, &owned[i]) > mean(&f, &owned[i]) + EXTEND_SLACK {
+            continue;
+        }
+        curves[i] = Some(Piece::Arc(ext));
+        for &k in &taken {
+            let o = owner[k as usize];
+            if o != usize::MAX && o != i {
+                owned[o].retain(|&x| x != k);
+            }
+            owner[k as usize] = i;
+            held[k as usize] = true;
+        }
+        owned[i].extend_from_slice(&taken);
+        changed = true;
+    }
+    changed
+}
+
 /// The junction that joins exactly the two curve ends `a` and `b`.
 fn pair_junction(
     junctions: &[Option<JunctionOut>],
@@ -814,5 +950,141 @@ mod tests {
         merge_arcs(&mut curves, &mut junctions, &mut owned, &[], 0.05, 8.0);
         assert!(curves.iter().all(Option::is_some));
         assert!(junctions[0].is_some());
+    }
+
+    /// Points on a circle of radius `r` from angle `a0` to `a1`, two per
+    /// spacing, wobbling by up to `wobble` spacings in and out of the plane.
+    fn circle_cloud(r: f64, a0: f64, a1: f64, wobble: f64) -> Vec<P3> {
+        let n = ((a1 - a0) * r * 2.0).ceil() as usize;
+        (0..=n)
+            .map(|i| {
+                let a = a0 + (a1 - a0) * i as f64 / n as f64;
+                let w = wobble * (((i * 7919) % 101) as f64 / 50.0 - 1.0);
+                let p = on_circle(r + w, a);
+                [p[0], p[1], 0.7 * w]
+            })
+            .collect()
+    }
+
+    fn arc_piece(r: f64, a0: f64, a1: f64) -> Piece {
+        Piece::Arc([
+            on_circle(r, a0),
+            on_circle(r, 0.5 * (a0 + a1)),
+            on_circle(r, a1),
+        ])
+    }
+
+    #[test]
+    fn free_arc_ends_run_on_over_a_cubics_points_and_the_arcs_close_the_circle() {
+        use std::f64::consts::{PI, TAU};
+        // A circle of radius 25 whose points split three ways: two arcs own
+        // most of it, a cubic (a stray curve) owns a 60-degree stretch.
+        let r = 25.0;
+        let (g0, g1) = (1.2 * PI, 1.2 * PI + PI / 3.0);
+        for wobble in [0.0, 0.4] {
+            let mut targets = circle_cloud(r, 0.0, g0, wobble);
+            let n0 = targets.len();
+            targets.extend(circle_cloud(r, g0 + 0.01, g1, wobble));
+            let n1 = targets.len();
+            targets.extend(circle_cloud(r, g1 + 0.01, TAU - 0.01, wobble));
+            let mut curves = vec![
+                Some(arc_piece(r, 0.0, g0 - 0.2)),
+                Some(Piece::Cubic([
+                    on_circle(r, g0),
+                    [0.0, -60.0, 30.0],
+                    [10.0, -60.0, 30.0],
+                    on_circle(r, g1),
+                ])),
+                Some(arc_piece(r, g1 + 0.2, TAU - 0.05)),
+            ];
+            let mut owned: Vec<Vec<u32>> = vec![
+                (0..n0 as u32).collect(),
+                (n0 as u32..n1 as u32).collect(),
+                (n1 as u32..targets.len() as u32).collect(),
+            ];
+            let mut junctions: Vec<Option<JunctionOut>> = Vec::new();
+            assert!(extend_free_arcs(
+                &mut curves,
+                &junctions,
+                &mut owned,
+                &targets
+            ));
+            // The cubic's points moved to the arcs, and the arcs now meet.
+            assert!(owned[1].len() < 8, "{}", owned[1].len());
+            let (Some(Piece::Arc(a)), Some(Piece::Arc(b))) = (curves[0], curves[2]) else {
+                panic!("{curves:?}");
+            };
+            let gap = norm(&sub(&a[2], &b[0])).min(norm(&sub(&b[2], &a[0])));
+            assert!(gap <= EXTEND_GAP + 1.0, "wobble {wobble}: gap {gap}");
+            merge_arcs(&mut curves, &mut junctions, &mut owned, &targets, 0.05, 8.0);
+            let circles: Vec<&[P3; 3]> = curves
+                .iter()
+                .flatten()
+                .filter_map(|c| match c {
+                    Piece::Circle(p) => Some(p),
+                    _ => None,
+                })
+                .collect();
+            assert_eq!(circles.len(), 1, "wobble {wobble}: {curves:?}");
+            let f = frame(circles[0], true).unwrap();
+            assert!((f.radius - r).abs() < 0.3 && f.center.coords.norm() < 0.3);
+        }
+    }
+
+    #[test]
+    fn arc_ends_stop_at_gaps_lines_and_junctions() {
+        use std::f64::consts::PI;
+        let r = 25.0;
+        // Points on a half circle; the arc owns its first quarter.
+        let targets = circle_cloud(r, 0.0, PI, 0.0);
+        let quarter = targets.len() / 2;
+        let ext = |targets: &[P3], owner_kind: Piece, joined: bool| {
+            let mut curves = vec![Some(arc_piece(r, 0.0, PI / 2.0)), Some(owner_kind)];
+            let mut owned = vec![
+                (0..=quarter as u32).collect::<Vec<u32>>(),
+                (quarter as u32 + 1..targets.len() as u32).collect(),
+            ];
+            let junctions = if joined {
+                vec![Some(JunctionOut {
+                    position: on_circle(r, PI / 2.0),
+                    ends: vec![(0, true), (1, false)],
+                })]
+            } else {
+                Vec::new()
+            };
+            let changed = extend_free_arcs(&mut curves, &junctions, &mut owned, targets);
+            let Some(Piece::Arc(a)) = curves[0] else {
+                panic!()
+            };
+            (changed, frame(&a, false).unwrap().sweep)
+        };
+        let cubic = Piece::Cubic([
+            on_circle(r, PI / 2.0),
+            [-10.0, 40.0, 0.0],
+            [-20.0, 30.0, 0.0],
+            on_circle(r, PI),
+        ]);
+        // Free, over a cubic's points: runs on to the half circle's end.
+        let (changed, sweep) = ext(&targets, cubic, false);
+        assert!(changed && (sweep - PI).abs() < 0.05, "{sweep}");
+        // In a junction: stays.
+        let (changed, _) = ext(&targets, cubic, true);
+        assert!(!changed);
+        // Points a line holds stop it.
+        let line = Piece::Line([on_circle(r, PI / 2.0), on_circle(r, PI)]);
+        let (changed, _) = ext(&targets, line, false);
+        assert!(!changed);
+        // A gap of 5 spacings along the circle stops it there.
+        let gap_at = 0.75 * PI;
+        let with_gap: Vec<P3> = targets
+            .iter()
+            .copied()
+            .filter(|p| {
+                let a = p[1].atan2(p[0]);
+                (a - gap_at).abs() * r > 2.5
+            })
+            .collect();
+        let (changed, sweep) = ext(&with_gap, cubic, false);
+        assert!(changed && (sweep - gap_at).abs() * r < 4.0, "{sweep}");
     }
 }

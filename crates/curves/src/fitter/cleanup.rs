@@ -1164,6 +1164,7 @@ impl Graph {
             lines::join_line_ends(&mut pieces, &mut junctions, reach, far_reach);
         }
         if let Some(tol) = arc_tol {
+            arcs::extend_free_arcs(&mut pieces, &junctions, &mut owned, targets);
             arcs::merge_arcs(&mut pieces, &mut junctions, &mut owned, targets, tol, reach);
         }
         let mut index = vec![usize::MAX; pieces.len()];
