@@ -501,10 +501,10 @@ pub(crate) fn extend_free_arcs(
             continue;
         };
         let full = CircleFrame { sweep: TAU, ..f };
-        let mine: std::collections::HashSet<u32> = owned[i].iter().copied().collect();
+        let mine = |k: u32| owner[k as usize] == i;
         // Angles past the end (forward) and before the start (backward), of
-        // the points near the circle outside the arc.
-        // The arc's own points there carry it on without being taken again.
+        // the points near the circle outside the arc; the arc's own points
+        // there carry it on without being taken again.
         let mut ahead: Vec<(f64, u32, bool)> = targets
             .iter()
             .enumerate()
@@ -514,8 +514,7 @@ pub(crate) fn extend_free_arcs(
                     return None;
                 }
                 let t = f.angle_of(&q);
-                let own = mine.contains(&(k as u32));
-                (t > f.sweep).then_some((t, k as u32, held[k] && !own))
+                (t > f.sweep).then_some((t, k as u32, held[k] && !mine(k as u32)))
             })
             .collect();
         ahead.sort_by(|x, y| x.0.total_cmp(&y.0));
@@ -532,7 +531,7 @@ pub(crate) fn extend_free_arcs(
                 }
                 end = t;
                 walked += 1;
-                if !mine.contains(&k) {
+                if !mine(k) {
                     taken.push(k);
                 }
             }
@@ -546,7 +545,7 @@ pub(crate) fn extend_free_arcs(
                 }
                 start = t;
                 walked += 1;
-                if !mine.contains(&k) {
+                if !mine(k) {
                     taken.push(k);
                 }
             }
