@@ -141,7 +141,8 @@ enum Fit {
 }
 
 /// The points `pts` of a path (in the order of travel, from `start` to
-/// `end`), split into a chain of lines and arcs from `start` to `end`, each
+/// `end`; `None`: a free end, which goes where the points end), split into
+/// a chain of lines and arcs from `start` to `end`, each
 /// next piece starting where the last ends: when that chain holds a line and
 /// an arc and beats the path's present curves by the Bayesian information
 /// criterion, `n ln(rss_chain / rss_now) + (dof_chain - dof_now) ln n <= 0`
@@ -149,8 +150,8 @@ enum Fit {
 /// [`dof`]).
 pub(crate) fn line_arc_chain(
     pts: &[P3],
-    start: P3,
-    end: P3,
+    start: Option<P3>,
+    end: Option<P3>,
     rss_now: f64,
     dof_now: f64,
 ) -> Option<Vec<Piece>> {
@@ -312,8 +313,9 @@ pub(crate) fn line_arc_chain(
             segs[k + 1] = (cut, b1, refit(cut, b1, f1));
         }
     }
-    // The cubic's ends stay the chain's (they may be in junctions): each must
-    // lie on its piece.
+    // Ends in junctions stay the chain's: each must lie on its piece. A free
+    // end goes where the points end: a stray overshoot of the old curves
+    // past a rounded corner must not pin it.
     let off = |fit: &Fit, a: usize, b: usize, p: &P3| -> f64 {
         let d = sub(p, &mean);
         let q = [dot(&d, &e1), dot(&d, &e2)];
@@ -324,9 +326,16 @@ pub(crate) fn line_arc_chain(
     let end_off = END_OFF.max(2.0 * tol2.sqrt());
     let (a0, b0, f0) = segs[0];
     let (a1, b1, f1) = segs[segs.len() - 1];
-    if off(&f0, a0, b0, &start) > end_off || off(&f1, a1, b1, &end) > end_off {
-        return None;
-    }
+    let start = match start {
+        Some(p) if off(&f0, a0, b0, &p) > end_off => return None,
+        Some(p) => p,
+        None => lift(onto(&f0, a0, b0, flat[a0])),
+    };
+    let end = match end {
+        Some(p) if off(&f1, a1, b1, &p) > end_off => return None,
+        Some(p) => p,
+        None => lift(onto(&f1, a1, b1, flat[b1 - 1])),
+    };
     let mut ends: Vec<P3> = vec![start];
     for (k, w) in segs.windows(2).enumerate() {
         if let Some(t) = tangent[k] {
@@ -522,7 +531,10 @@ pub(crate) fn split_chains(
             .flat_map(|(&(p, _), d)| ordered(d, targets, &owned[p]))
             .collect();
         let samples = dense.concat();
-        let (start, end) = (end_of(&now[0], false), end_of(&now[now.len() - 1], true));
+        let (start, end) = (
+            js.map(|_| end_of(&now[0], false)),
+            je.map(|_| end_of(&now[now.len() - 1], true)),
+        );
         let Some(chain) = line_arc_chain(&pts, start, end, rss(&samples, &pts), dof(&now)) else {
             continue;
         };
@@ -619,7 +631,8 @@ mod tests {
             let pts = side_and_corner(r, wobble);
             let c = fit_cubic(&pts, pts[0], *pts.last().unwrap(), 5).expect("a cubic");
             let rss_cubic = rss(&dense(&c), &pts);
-            let chain = line_arc_chain(&pts, c[0], c[3], rss_cubic, 4.0).expect("a chain");
+            let chain =
+                line_arc_chain(&pts, Some(c[0]), Some(c[3]), rss_cubic, 4.0).expect("a chain");
             assert_eq!(chain.len(), 2, "r {r}: {chain:?}");
             let (Piece::Line(l), Piece::Arc(a)) = (&chain[0], &chain[1]) else {
                 panic!("r {r}: {chain:?}");
@@ -667,8 +680,10 @@ mod tests {
         let (Piece::Line(a), Piece::Arc(b), Piece::Line(c)) = (live[0], live[1], live[2]) else {
             panic!("{live:?}");
         };
-        assert_eq!(a[0], pts[0]);
-        assert_eq!(c[1], *pts.last().unwrap());
+        // Free ends go where the points end, onto their pieces.
+        assert!(dist2(&a[0], &pts[0]) < 1.0, "{a:?}");
+        assert!(dist2(&c[1], pts.last().unwrap()) < 1.0, "{c:?}");
+        assert!(a[0][1].abs() < 0.5 && (c[1][0] - 55.0).abs() < 0.5);
         assert_eq!((a[1], b[2]), (b[0], c[0]));
         assert!(dist2(&a[1], &[40.0, 0.0, 0.0]) < 2.0 * 2.0, "{a:?}");
         assert!(dist2(&c[0], &[55.0, 15.0, 0.0]) < 2.0 * 2.0, "{c:?}");
@@ -686,6 +701,34 @@ mod tests {
     }
 
     #[test]
+    fn a_free_end_goes_where_the_points_end_and_a_junction_end_must_lie_on_its_piece() {
+        // The side and corner, the cubic's last end 4 spacings out from the
+        // circle (where a stray overshoot past a rounded corner leaves the
+        // path's end): in a junction that end refuses the chain; free, the
+        // chain ends on the arc at the last point.
+        let r = 20.0;
+        let pts = side_and_corner(r, 0.2);
+        let c = fit_cubic(&pts, pts[0], *pts.last().unwrap(), 5).expect("a cubic");
+        let rss_cubic = rss(&dense(&c), &pts);
+        let past = [40.0 + r + 4.0, r, 0.0];
+        assert!(line_arc_chain(&pts, Some(c[0]), Some(past), rss_cubic, 4.0).is_none());
+        let chain = line_arc_chain(&pts, Some(c[0]), None, rss_cubic, 4.0).expect("a chain");
+        let (Piece::Line(l), Piece::Arc(a)) = (&chain[0], &chain[1]) else {
+            panic!("{chain:?}");
+        };
+        assert_eq!(l[0], c[0]);
+        assert!(dist2(&a[2], pts.last().unwrap()) < 0.5 * 0.5, "{a:?}");
+        let f = arcs::frame(a, false).expect("an arc");
+        assert!((f.radius - r).abs() < 0.05 * r, "{}", f.radius);
+        // Both ends free: the line starts at the first point.
+        let chain = line_arc_chain(&pts, None, None, rss_cubic, 4.0).expect("a chain");
+        let Piece::Line(l) = &chain[0] else {
+            panic!("{chain:?}");
+        };
+        assert!(dist2(&l[0], &pts[0]) < 0.5 * 0.5, "{l:?}");
+    }
+
+    #[test]
     fn a_path_scattering_over_a_spacing_is_left_alone() {
         // The side and corner again, scattering 1.08 spacings about their
         // cubic (as junk a field leaves does): no line or arc is sure there,
@@ -694,6 +737,6 @@ mod tests {
         let c = fit_cubic(&pts, pts[0], *pts.last().unwrap(), 5).expect("a cubic");
         let rss_cubic = rss(&dense(&c), &pts);
         assert!(rss_cubic / pts.len() as f64 > 1.0);
-        assert!(line_arc_chain(&pts, c[0], c[3], rss_cubic, 4.0).is_none());
+        assert!(line_arc_chain(&pts, Some(c[0]), Some(c[3]), rss_cubic, 4.0).is_none());
     }
 }
