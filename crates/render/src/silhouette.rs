@@ -10,6 +10,8 @@
 //! which views see a point at all: a true edge is an edge in most of them, a silhouette only
 //! in the few that graze its face.
 
+use std::collections::HashMap;
+
 use nef_cloud::PointCloud;
 use nef_data::Scene;
 use nef_geometry::Point3;
@@ -27,7 +29,10 @@ use crate::sampler::{BackProjection, dilated_masks, for_each_seeing_view};
 /// that see it show an edge pixel there away from the outline (farther than
 /// `outline_band_px`), or when the views that see it past the masks' visual hull show it as
 /// an edge in fewer than `min_visible_share` of them (weighted by how squarely each looks at
-/// it; points that fewer than 8 views see, as in concave corners, stay).
+/// it). Points that fewer than 8 views see past the hull (inside it, or in concave corners the
+/// hull fills) stay when they lie on a run of edge points: at least
+/// `min_unseen_neighbours` others within `unseen_radius` point spacings; alone, they are the
+/// field's haze inside the object.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct SilhouetteFilter {
     /// Eigenvalue threshold (uniform directions give 1/3 each).
@@ -45,6 +50,14 @@ pub struct SilhouetteFilter {
     /// edge (0 turns the test off; needs masks).
     #[serde(default)]
     pub min_visible_share: f64,
+    /// Fewest other points within `unseen_radius` that a point no 8 views see must have
+    /// (0 keeps them all; part of the visible-share test).
+    #[serde(default)]
+    pub min_unseen_neighbours: usize,
+    /// The radius of that count, in point spacings (the median distance of a point to its
+    /// nearest neighbour).
+    #[serde(default)]
+    pub unseen_radius: f64,
 }
 
 impl Default for SilhouetteFilter {
@@ -59,6 +72,10 @@ impl Default for SilhouetteFilter {
     /// 0.916), at the cost of 00000006's completeness (2.80 -> 2.93) and the cone (0.854 ->
     /// 0.845). With edge pixels above 0.5 it also cut faint true creases of 00000006
     /// (completeness 2.89 -> 3.48 on an earlier run's points).
+    /// Unseen points with fewer than 3 others within 4 spacings go: refitting the 28 eval
+    /// clouds, synthetic mean NEF F 0.9830 -> 0.9842 and curve recall 0.957 -> 0.970
+    /// (rounded block 0.959 -> 0.978, block-and-cylinder 0.917 -> 0.942), 00000006 unchanged,
+    /// the cone 0.845 -> 0.828; 6 others or 5 spacings cut concave edges (stepped tower).
     fn default() -> Self {
         Self {
             min_spread: 0.1,
@@ -67,6 +84,8 @@ impl Default for SilhouetteFilter {
             min_inner_fraction: 0.06,
             outline_band_px: 2,
             min_visible_share: 0.3,
+            min_unseen_neighbours: 3,
+            unseen_radius: 4.0,
         }
     }
 }
@@ -109,14 +128,33 @@ impl SilhouetteFilter {
         let Some(support) = test.point_support(scene, &cloud.points) else {
             return 0;
         };
-        let keep: Vec<bool> = support
+        let mut keep: Vec<bool> = support
             .iter()
             .map(|s| s.share.is_none_or(|f| f >= self.min_visible_share))
             .collect();
+        // The unseen points alone among those that stay.
+        if self.min_unseen_neighbours > 0 && self.unseen_radius > 0.0 {
+            let (kept, index): (Vec<Point3<f64>>, Vec<usize>) = cloud
+                .points
+                .iter()
+                .zip(&keep)
+                .enumerate()
+                .filter(|(_, (_, k))| **k)
+                .map(|(i, (p, _))| (*p, i))
+                .unzip();
+            let spacing = median_spacing(&kept);
+            let counts = neighbour_counts(&kept, self.unseen_radius * spacing);
+            for (&i, n) in index.iter().zip(counts) {
+                if support[i].share.is_none() && n < self.min_unseen_neighbours {
+                    keep[i] = false;
+                }
+            }
+        }
         let dropped = cloud.retain_mask(&keep);
         tracing::debug!(
             dropped,
-            "silhouette filter: points that the views seeing them do not show as edges"
+            "silhouette filter: points that the views seeing them do not show as edges, and \
+             unseen ones alone"
         );
         dropped
     }
@@ -130,6 +168,96 @@ impl SilhouetteFilter {
             min_view_fraction: 0.0,
         }
     }
+}
+
+/// Integer cell of `p` in a grid of cells `size` wide.
+fn cell_of(p: &Point3<f64>, size: f64) -> [i64; 3] {
+    [p.x, p.y, p.z].map(|c| (c / size).floor() as i64)
+}
+
+/// The points in a hash grid of cells `size` wide.
+fn grid(points: &[Point3<f64>], size: f64) -> HashMap<[i64; 3], Vec<u32>> {
+    let mut g: HashMap<[i64; 3], Vec<u32>> = HashMap::new();
+    for (i, p) in points.iter().enumerate() {
+        g.entry(cell_of(p, size)).or_default().push(i as u32);
+    }
+    g
+}
+
+/// Calls `f(j)` for every point `j` of `g` (cells `size` wide) in the 27 cells about `p`.
+fn for_each_near(
+    g: &HashMap<[i64; 3], Vec<u32>>,
+    p: &Point3<f64>,
+    size: f64,
+    mut f: impl FnMut(usize),
+) {
+    let c = cell_of(p, size);
+    for dz in -1..=1 {
+        for dy in -1..=1 {
+            for dx in -1..=1 {
+                if let Some(list) = g.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
+                    list.iter().for_each(|&j| f(j as usize));
+                }
+            }
+        }
+    }
+}
+
+/// The median distance of a point to its nearest neighbour: searched within a cell of a
+/// 256th of the cloud's box diagonal, and within cells twice as wide while over half the
+/// points find none there (0 for fewer than two points).
+fn median_spacing(points: &[Point3<f64>]) -> f64 {
+    let Some(first) = points.first() else {
+        return 0.0;
+    };
+    let (lo, hi) = points
+        .iter()
+        .fold((*first, *first), |(l, h), p| (l.inf(p), h.sup(p)));
+    let mut size = ((hi - lo).norm() / 256.0).max(1e-12);
+    for _ in 0..12 {
+        let g = grid(points, size);
+        let mut nearest: Vec<f64> = points
+            .par_iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let mut best = f64::INFINITY;
+                for_each_near(&g, p, size, |j| {
+                    if j != i {
+                        best = best.min((points[j] - p).norm());
+                    }
+                });
+                // Only distances within a cell are sure to be the nearest.
+                if best <= size { best } else { f64::INFINITY }
+            })
+            .collect();
+        let mid = nearest.len() / 2;
+        let (_, m, _) = nearest.select_nth_unstable_by(mid, f64::total_cmp);
+        if m.is_finite() {
+            return *m;
+        }
+        size *= 2.0;
+    }
+    0.0
+}
+
+/// How many other points lie within `radius` of each point.
+fn neighbour_counts(points: &[Point3<f64>], radius: f64) -> Vec<usize> {
+    if radius.is_nan() || radius <= 0.0 {
+        return vec![0; points.len()];
+    }
+    let g = grid(points, radius);
+    let r2 = radius * radius;
+    points
+        .par_iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let mut n = 0;
+            for_each_near(&g, p, radius, |j| {
+                n += usize::from(j != i && (points[j] - p).norm_squared() < r2);
+            });
+            n
+        })
+        .collect()
 }
 
 /// What the edge maps say of one point, over the views that see it.
@@ -284,12 +412,10 @@ mod tests {
         assert!(hits.iter().all(|h| h[1] == 0), "{hits:?}");
     }
 
-    /// With masks, points that the views seeing them do not show as edges go (the centres of
-    /// the solid cube's faces, where the wire cube draws nothing); the edges stay.
-    #[test]
-    fn the_visible_share_test_drops_points_no_seeing_view_shows() {
-        // At 400 px a mask pixel is about a hull cell wide, as in the pipeline's scenes; the
-        // masks are exact at the pixel centres, as a render's alpha is.
+    /// The wire cube's scene with the solid cube's masks: at 400 px a mask pixel is about a
+    /// hull cell wide, as in the pipeline's scenes; the masks are exact at the pixel centres,
+    /// as a render's alpha is.
+    fn masked_cube_scene() -> Scene {
         let mut scene = wire_cube_scene(100, 400).unwrap_or_else(|e| panic!("{e}"));
         let cube = nef_geometry::Aabb::cube(0.25, 0.75).unwrap_or_else(|e| panic!("{e}"));
         for v in &mut scene.views {
@@ -302,6 +428,14 @@ mod tests {
                 .collect();
             v.alpha = Some(nef_data::EdgeMap::new(w, h, data).unwrap_or_else(|e| panic!("{e}")));
         }
+        scene
+    }
+
+    /// With masks, points that the views seeing them do not show as edges go (the centres of
+    /// the solid cube's faces, where the wire cube draws nothing); the edges stay.
+    #[test]
+    fn the_visible_share_test_drops_points_no_seeing_view_shows() {
+        let scene = masked_cube_scene();
         let edges: Vec<Point3<f64>> = wire_cube_points().into_iter().step_by(61).collect();
         let faces: Vec<Point3<f64>> = (0..3)
             .flat_map(|a| {
@@ -329,6 +463,81 @@ mod tests {
         assert!(!off.uses_masks());
         let mut cloud = PointCloud::new([edges.clone(), faces].concat());
         assert_eq!(off.apply(&scene, &mut cloud), 0);
+    }
+
+    #[test]
+    fn unseen_points_alone_go_and_unseen_runs_stay() {
+        let scene = masked_cube_scene();
+        // The cube's edges, points 0.005 apart; inside the cube, where no view sees, a run
+        // 0.005 apart (a concave edge the hull hides) and seven lone points 0.05 apart (the
+        // haze a field leaves inside an object).
+        let edges: Vec<Point3<f64>> = wire_cube_points().into_iter().step_by(4).collect();
+        let run: Vec<Point3<f64>> = (0..40)
+            .map(|k| Point3::new(0.4 + 0.005 * f64::from(k), 0.45, 0.5))
+            .collect();
+        let alone: Vec<Point3<f64>> = (0..7)
+            .map(|k| Point3::new(0.35 + 0.05 * f64::from(k), 0.6, 0.4))
+            .collect();
+        let filter = SilhouetteFilter {
+            min_spread: 0.0,
+            min_inner_fraction: 0.0,
+            ..SilhouetteFilter::default()
+        };
+        let all = [edges.clone(), run.clone(), alone].concat();
+        let mut cloud = PointCloud::new(all.clone());
+        assert_eq!(filter.apply(&scene, &mut cloud), 7);
+        assert_eq!(cloud.points, [edges, run].concat());
+        // The spacing is the points' own: the edges'.
+        let s = median_spacing(&all);
+        assert!((s - 0.5 / 399.0 * 4.0).abs() < 1e-9, "{s}");
+        // Without the count, unseen points all stay.
+        let keep_unseen = SilhouetteFilter {
+            min_unseen_neighbours: 0,
+            ..filter
+        };
+        let mut cloud = PointCloud::new(all);
+        assert_eq!(keep_unseen.apply(&scene, &mut cloud), 0);
+    }
+
+    #[test]
+    fn neighbour_counts_and_spacing_match_a_brute_force_count() {
+        let mut rng = rand_pcg::Pcg32::new(3, 7);
+        use rand::Rng;
+        let pts: Vec<Point3<f64>> = (0..400)
+            .map(|_| {
+                Point3::new(
+                    rng.random(),
+                    rng.random::<f64>() * 0.2,
+                    rng.random::<f64>() * 0.1,
+                )
+            })
+            .collect();
+        for r in [0.01, 0.05, 0.2] {
+            let fast = neighbour_counts(&pts, r);
+            for (i, p) in pts.iter().enumerate() {
+                let slow = pts
+                    .iter()
+                    .enumerate()
+                    .filter(|&(j, q)| j != i && (q - p).norm_squared() < r * r)
+                    .count();
+                assert_eq!(fast[i], slow, "r {r} point {i}");
+            }
+        }
+        let mut nearest: Vec<f64> = pts
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                pts.iter()
+                    .enumerate()
+                    .filter(|&(j, _)| j != i)
+                    .map(|(_, q)| (q - p).norm())
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .collect();
+        nearest.sort_by(f64::total_cmp);
+        assert_eq!(median_spacing(&pts), nearest[200]);
+        assert_eq!(median_spacing(&pts[..1]), 0.0);
+        assert_eq!(median_spacing(&[]), 0.0);
     }
 
     #[test]
