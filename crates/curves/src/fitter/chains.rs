@@ -15,7 +15,7 @@ use nalgebra::{Matrix3, Vector3};
 
 use super::arcs;
 use super::cleanup::{JunctionOut, Piece, reverse};
-use super::geom::Moments;
+use super::geom::{Moments, norm};
 use super::index::{KdIndex, P3, dot, sub};
 
 /// Fewest points of a chain piece.
@@ -46,6 +46,10 @@ const END_OFF: f64 = 2.0;
 const TANGENT_GAP: f64 = 0.1;
 /// An arc's sweep (degrees) under this is a line.
 const MIN_SWEEP: f64 = 10.0;
+/// A path whose two ends are free and this close (spacings) closes into a
+/// loop where its first and last pieces are a line and an arc along its
+/// tangent.
+const CLOSE_GAP: f64 = 4.0;
 
 /// Running sums of the 2D points of a segment, for its line and circle fits.
 #[derive(Clone, Copy, Default)]
@@ -147,14 +151,15 @@ enum Fit {
 /// an arc and beats the path's present curves by the Bayesian information
 /// criterion, `n ln(rss_chain / rss_now) + (dof_chain - dof_now) ln n <= 0`
 /// (`rss_now` their squared distances, `dof_now` their free coordinates, see
-/// [`dof`]).
+/// [`dof`]). The flag says whether the chain closed into a loop (its last
+/// piece ends where its first starts, see [`CLOSE_GAP`]).
 pub(crate) fn line_arc_chain(
     pts: &[P3],
     start: Option<P3>,
     end: Option<P3>,
     rss_now: f64,
     dof_now: f64,
-) -> Option<Vec<Piece>> {
+) -> Option<(Vec<Piece>, bool)> {
     let n = pts.len();
     if n < 2 * PIECE_POINTS {
         return None;
@@ -336,6 +341,49 @@ pub(crate) fn line_arc_chain(
         Some(p) => p,
         None => lift(onto(&f1, a1, b1, flat[b1 - 1])),
     };
+    // Two free ends that nearly meet, a line's and an arc's: a loop broken
+    // where the old curves overlapped (the line overshooting into the arc).
+    // It closes at the tangent point; the line's points past it, in the
+    // arc's stretch, leave the line's fit.
+    let mut closed = None;
+    let last = segs.len() - 1;
+    if segs.len() > 2 && norm(&sub(&start, &end)) <= CLOSE_GAP {
+        let pair = match (f0, f1) {
+            (Fit::Line, Fit::Arc(c, r)) => Some((0, c, r)),
+            (Fit::Arc(c, r), Fit::Line) => Some((last, c, r)),
+            _ => None,
+        };
+        if let Some((li, cen, r)) = pair {
+            for _ in 0..2 {
+                let (a, b, _) = segs[li];
+                let foot = onto(&Fit::Line, a, b, cen);
+                let gap = ((foot[0] - cen[0]).powi(2) + (foot[1] - cen[1]).powi(2)).sqrt() - r;
+                if gap.abs() > TANGENT_GAP * r {
+                    closed = None;
+                    break;
+                }
+                closed = Some(foot);
+                let d2 = |q: &[f64; 2]| (q[0] - foot[0]).powi(2) + (q[1] - foot[1]).powi(2);
+                let range = if li == 0 {
+                    a..b.saturating_sub(PIECE_POINTS)
+                } else {
+                    (a + PIECE_POINTS).min(b)..b
+                };
+                let Some(cut) = range.min_by(|&x, &y| d2(&flat[x]).total_cmp(&d2(&flat[y]))) else {
+                    break;
+                };
+                if li == 0 {
+                    segs[0].0 = cut;
+                } else {
+                    segs[last].1 = cut + 1;
+                }
+            }
+        }
+    }
+    let (start, end) = match closed {
+        Some(foot) => (lift(foot), lift(foot)),
+        None => (start, end),
+    };
     let mut ends: Vec<P3> = vec![start];
     for (k, w) in segs.windows(2).enumerate() {
         if let Some(t) = tangent[k] {
@@ -364,7 +412,7 @@ pub(crate) fn line_arc_chain(
     let samples: Vec<P3> = chain.iter().flat_map(Piece::dense).collect();
     let rss_chain = rss(&samples, pts).max(1e-12 * n as f64);
     let ok = n as f64 * (rss_chain / rss_now).ln() + (dof(&chain) - dof_now) * ln_n <= 0.0;
-    ok.then_some(chain)
+    ok.then_some((chain, closed.is_some()))
 }
 
 /// Free coordinates of a path of curves meeting end to end, in their plane:
@@ -535,7 +583,9 @@ pub(crate) fn split_chains(
             js.map(|_| end_of(&now[0], false)),
             je.map(|_| end_of(&now[now.len() - 1], true)),
         );
-        let Some(chain) = line_arc_chain(&pts, start, end, rss(&samples, &pts), dof(&now)) else {
+        let Some((chain, closed)) =
+            line_arc_chain(&pts, start, end, rss(&samples, &pts), dof(&now))
+        else {
             continue;
         };
         // The path's slots, then new ones.
@@ -578,6 +628,12 @@ pub(crate) fn split_chains(
                 .min_by(|&a, &b| d(a).total_cmp(&d(b)))
                 .unwrap_or(0);
             owned[slots[k]].push(t);
+        }
+        if closed {
+            junctions.push(Some(JunctionOut {
+                position: end_of(&chain[0], false),
+                ends: vec![(slots[chain.len() - 1], true), (slots[0], false)],
+            }));
         }
         for (k, piece) in chain.into_iter().enumerate() {
             if k > 0 {
@@ -631,8 +687,9 @@ mod tests {
             let pts = side_and_corner(r, wobble);
             let c = fit_cubic(&pts, pts[0], *pts.last().unwrap(), 5).expect("a cubic");
             let rss_cubic = rss(&dense(&c), &pts);
-            let chain =
+            let (chain, closed) =
                 line_arc_chain(&pts, Some(c[0]), Some(c[3]), rss_cubic, 4.0).expect("a chain");
+            assert!(!closed);
             assert_eq!(chain.len(), 2, "r {r}: {chain:?}");
             let (Piece::Line(l), Piece::Arc(a)) = (&chain[0], &chain[1]) else {
                 panic!("r {r}: {chain:?}");
@@ -712,7 +769,7 @@ mod tests {
         let rss_cubic = rss(&dense(&c), &pts);
         let past = [40.0 + r + 4.0, r, 0.0];
         assert!(line_arc_chain(&pts, Some(c[0]), Some(past), rss_cubic, 4.0).is_none());
-        let chain = line_arc_chain(&pts, Some(c[0]), None, rss_cubic, 4.0).expect("a chain");
+        let (chain, _) = line_arc_chain(&pts, Some(c[0]), None, rss_cubic, 4.0).expect("a chain");
         let (Piece::Line(l), Piece::Arc(a)) = (&chain[0], &chain[1]) else {
             panic!("{chain:?}");
         };
@@ -721,11 +778,63 @@ mod tests {
         let f = arcs::frame(a, false).expect("an arc");
         assert!((f.radius - r).abs() < 0.05 * r, "{}", f.radius);
         // Both ends free: the line starts at the first point.
-        let chain = line_arc_chain(&pts, None, None, rss_cubic, 4.0).expect("a chain");
+        let (chain, _) = line_arc_chain(&pts, None, None, rss_cubic, 4.0).expect("a chain");
         let Piece::Line(l) = &chain[0] else {
             panic!("{chain:?}");
         };
         assert!(dist2(&l[0], &pts[0]) < 0.5 * 0.5, "{l:?}");
+    }
+
+    #[test]
+    fn a_loop_broken_where_a_side_overshoots_into_a_corner_closes_at_the_tangent_point() {
+        // A rectangle 40 x 30 with corners of radius 10, points half a spacing apart with a
+        // wobble of 0.2, in the order of travel from 5 points before the bottom side's
+        // tangent point (10, 0) (the end of the last corner, where the old side ran on) to 10
+        // points before it: the two free ends lie 2.5 spacings apart.
+        let (r, q) = (10.0, std::f64::consts::FRAC_PI_2);
+        let mut ring: Vec<P3> = Vec::new();
+        let side = |ring: &mut Vec<P3>, a: [f64; 2], b: [f64; 2]| {
+            let n = ((b[0] - a[0]).hypot(b[1] - a[1]) / 0.5).round() as usize;
+            ring.extend((0..n).map(|i| {
+                let t = i as f64 / n as f64;
+                [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1]), 0.0]
+            }));
+        };
+        let corner = |ring: &mut Vec<P3>, c: [f64; 2], from: f64| {
+            let n = (r * q / 0.5).round() as usize;
+            ring.extend((0..n).map(|i| {
+                let a = from + q * i as f64 / n as f64;
+                [c[0] + r * a.cos(), c[1] + r * a.sin(), 0.0]
+            }));
+        };
+        side(&mut ring, [10.0, 0.0], [50.0, 0.0]);
+        corner(&mut ring, [50.0, 10.0], -q);
+        side(&mut ring, [60.0, 10.0], [60.0, 40.0]);
+        corner(&mut ring, [50.0, 40.0], 0.0);
+        side(&mut ring, [50.0, 50.0], [10.0, 50.0]);
+        corner(&mut ring, [10.0, 40.0], q);
+        side(&mut ring, [0.0, 40.0], [0.0, 10.0]);
+        corner(&mut ring, [10.0, 10.0], 2.0 * q);
+        for (k, p) in ring.iter_mut().enumerate() {
+            p[2] += 0.2 * ((k as f64) * 1.7).sin();
+            p[1] += 0.2 * ((k as f64) * 2.3).cos();
+        }
+        let n = ring.len();
+        let pts: Vec<P3> = (0..n - 5).map(|k| ring[(k + n - 5) % n]).collect();
+        let (chain, closed) =
+            line_arc_chain(&pts, None, None, 0.5 * pts.len() as f64, 0.0).expect("a chain");
+        assert!(closed, "{chain:?}");
+        assert_eq!(chain.len(), 8, "{chain:?}");
+        let (Piece::Line(first), Piece::Arc(last)) = (&chain[0], &chain[7]) else {
+            panic!("{chain:?}");
+        };
+        assert_eq!(first[0], last[2]);
+        assert!(dist2(&first[0], &[10.0, 0.0, 0.0]) < 1.0, "{first:?}");
+        // The last corner half missing (ends 17 spacings apart): the chain stays open.
+        let open: Vec<P3> = ring[..n - 40].to_vec();
+        let (chain, closed) =
+            line_arc_chain(&open, None, None, 0.5 * open.len() as f64, 0.0).expect("a chain");
+        assert!(!closed, "{chain:?}");
     }
 
     #[test]
