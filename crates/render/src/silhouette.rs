@@ -10,8 +10,8 @@
 //! which views see a point at all: a true edge is an edge in most of them, a silhouette only
 //! in the few that graze its face.
 
-use std::collections::HashMap;
-
+use kiddo::SquaredEuclidean;
+use kiddo::immutable::float::kdtree::ImmutableKdTree;
 use nef_cloud::PointCloud;
 use nef_data::Scene;
 use nef_geometry::Point3;
@@ -54,8 +54,8 @@ pub struct SilhouetteFilter {
     /// (0 keeps them all; part of the visible-share test).
     #[serde(default)]
     pub min_unseen_neighbours: usize,
-    /// The radius of that count, in point spacings (the median distance of a point to its
-    /// nearest neighbour).
+    /// The radius of that count, in point spacings (`nef_curves::estimate_spacing`, the
+    /// fitter's: the median distance of a point to its nearest distinct neighbour).
     #[serde(default)]
     pub unseen_radius: f64,
 }
@@ -142,11 +142,13 @@ impl SilhouetteFilter {
                 .filter(|(_, (_, k))| **k)
                 .map(|(i, (p, _))| (*p, i))
                 .unzip();
-            let spacing = median_spacing(&kept);
-            let counts = neighbour_counts(&kept, self.unseen_radius * spacing);
-            for (&i, n) in index.iter().zip(counts) {
-                if support[i].share.is_none() && n < self.min_unseen_neighbours {
-                    keep[i] = false;
+            // Fewer than two distinct points say nothing of which are alone.
+            if let Ok(spacing) = nef_curves::estimate_spacing(&kept) {
+                let counts = neighbour_counts(&kept, self.unseen_radius * spacing);
+                for (&i, n) in index.iter().zip(counts) {
+                    if support[i].share.is_none() && n < self.min_unseen_neighbours {
+                        keep[i] = false;
+                    }
                 }
             }
         }
@@ -170,92 +172,18 @@ impl SilhouetteFilter {
     }
 }
 
-/// Integer cell of `p` in a grid of cells `size` wide.
-fn cell_of(p: &Point3<f64>, size: f64) -> [i64; 3] {
-    [p.x, p.y, p.z].map(|c| (c / size).floor() as i64)
-}
-
-/// The points in a hash grid of cells `size` wide.
-fn grid(points: &[Point3<f64>], size: f64) -> HashMap<[i64; 3], Vec<u32>> {
-    let mut g: HashMap<[i64; 3], Vec<u32>> = HashMap::new();
-    for (i, p) in points.iter().enumerate() {
-        g.entry(cell_of(p, size)).or_default().push(i as u32);
-    }
-    g
-}
-
-/// Calls `f(j)` for every point `j` of `g` (cells `size` wide) in the 27 cells about `p`.
-fn for_each_near(
-    g: &HashMap<[i64; 3], Vec<u32>>,
-    p: &Point3<f64>,
-    size: f64,
-    mut f: impl FnMut(usize),
-) {
-    let c = cell_of(p, size);
-    for dz in -1..=1 {
-        for dy in -1..=1 {
-            for dx in -1..=1 {
-                if let Some(list) = g.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
-                    list.iter().for_each(|&j| f(j as usize));
-                }
-            }
-        }
-    }
-}
-
-/// The median distance of a point to its nearest neighbour: searched within a cell of a
-/// 256th of the cloud's box diagonal, and within cells twice as wide while over half the
-/// points find none there (0 for fewer than two points).
-fn median_spacing(points: &[Point3<f64>]) -> f64 {
-    let Some(first) = points.first() else {
-        return 0.0;
-    };
-    let (lo, hi) = points
-        .iter()
-        .fold((*first, *first), |(l, h), p| (l.inf(p), h.sup(p)));
-    let mut size = ((hi - lo).norm() / 256.0).max(1e-12);
-    for _ in 0..12 {
-        let g = grid(points, size);
-        let mut nearest: Vec<f64> = points
-            .par_iter()
-            .enumerate()
-            .map(|(i, p)| {
-                let mut best = f64::INFINITY;
-                for_each_near(&g, p, size, |j| {
-                    if j != i {
-                        best = best.min((points[j] - p).norm());
-                    }
-                });
-                // Only distances within a cell are sure to be the nearest.
-                if best <= size { best } else { f64::INFINITY }
-            })
-            .collect();
-        let mid = nearest.len() / 2;
-        let (_, m, _) = nearest.select_nth_unstable_by(mid, f64::total_cmp);
-        if m.is_finite() {
-            return *m;
-        }
-        size *= 2.0;
-    }
-    0.0
-}
-
 /// How many other points lie within `radius` of each point.
 fn neighbour_counts(points: &[Point3<f64>], radius: f64) -> Vec<usize> {
-    if radius.is_nan() || radius <= 0.0 {
-        return vec![0; points.len()];
-    }
-    let g = grid(points, radius);
+    let raw: Vec<[f64; 3]> = points.iter().map(|p| [p.x, p.y, p.z]).collect();
+    let tree = ImmutableKdTree::<f64, u32, 3, 32>::new_from_slice(&raw);
     let r2 = radius * radius;
-    points
-        .par_iter()
+    raw.par_iter()
         .enumerate()
-        .map(|(i, p)| {
-            let mut n = 0;
-            for_each_near(&g, p, radius, |j| {
-                n += usize::from(j != i && (points[j] - p).norm_squared() < r2);
-            });
-            n
+        .map(|(i, q)| {
+            tree.within_unsorted::<SquaredEuclidean>(q, r2)
+                .iter()
+                .filter(|n| n.item as usize != i && n.distance < r2)
+                .count()
         })
         .collect()
 }
@@ -487,9 +415,6 @@ mod tests {
         let mut cloud = PointCloud::new(all.clone());
         assert_eq!(filter.apply(&scene, &mut cloud), 7);
         assert_eq!(cloud.points, [edges, run].concat());
-        // The spacing is the points' own: the edges'.
-        let s = median_spacing(&all);
-        assert!((s - 0.5 / 399.0 * 4.0).abs() < 1e-9, "{s}");
         // Without the count, unseen points all stay.
         let keep_unseen = SilhouetteFilter {
             min_unseen_neighbours: 0,
@@ -500,7 +425,7 @@ mod tests {
     }
 
     #[test]
-    fn neighbour_counts_and_spacing_match_a_brute_force_count() {
+    fn neighbour_counts_match_a_brute_force_count() {
         let mut rng = rand_pcg::Pcg32::new(3, 7);
         use rand::Rng;
         let pts: Vec<Point3<f64>> = (0..400)
@@ -523,21 +448,6 @@ mod tests {
                 assert_eq!(fast[i], slow, "r {r} point {i}");
             }
         }
-        let mut nearest: Vec<f64> = pts
-            .iter()
-            .enumerate()
-            .map(|(i, p)| {
-                pts.iter()
-                    .enumerate()
-                    .filter(|&(j, _)| j != i)
-                    .map(|(_, q)| (q - p).norm())
-                    .fold(f64::INFINITY, f64::min)
-            })
-            .collect();
-        nearest.sort_by(f64::total_cmp);
-        assert_eq!(median_spacing(&pts), nearest[200]);
-        assert_eq!(median_spacing(&pts[..1]), 0.0);
-        assert_eq!(median_spacing(&[]), 0.0);
     }
 
     #[test]
