@@ -272,6 +272,18 @@ pub(crate) fn line_arc_chain(
             }
         }
     };
+    // The foot of the centre `cen` on the line of points `a..b`, when the
+    // line runs along the circle's tangent (passes within TANGENT_GAP r).
+    let tangent_foot = |a: usize, b: usize, cen: [f64; 2], r: f64| -> Option<[f64; 2]> {
+        let foot = onto(&Fit::Line, a, b, cen);
+        let gap = ((foot[0] - cen[0]).powi(2) + (foot[1] - cen[1]).powi(2)).sqrt() - r;
+        (gap.abs() <= TANGENT_GAP * r).then_some(foot)
+    };
+    // The point of `range` nearest `q`.
+    let nearest = |range: std::ops::Range<usize>, q: [f64; 2]| -> Option<usize> {
+        let d2 = |x: usize| (flat[x][0] - q[0]).powi(2) + (flat[x][1] - q[1]).powi(2);
+        range.min_by(|&x, &y| d2(x).total_cmp(&d2(y)))
+    };
     // A line running into an arc along its tangent: the break is the
     // tangent point, the foot of the centre on the line. With noise the
     // segmentation puts it where the arc's points leave the line by more
@@ -287,13 +299,10 @@ pub(crate) fn line_arc_chain(
                 (Fit::Arc(c, r), Fit::Line) => ((a1, b1), (c, r)),
                 _ => continue,
             };
-            let foot = onto(&Fit::Line, line.0, line.1, cen);
-            let gap = ((foot[0] - cen[0]).powi(2) + (foot[1] - cen[1]).powi(2)).sqrt() - r;
-            if gap.abs() > TANGENT_GAP * r {
-                tangent[k] = None;
+            tangent[k] = tangent_foot(line.0, line.1, cen, r);
+            let Some(foot) = tangent[k] else {
                 continue;
-            }
-            tangent[k] = Some(foot);
+            };
             // The new split: the point nearest the foot, each side keeping
             // enough points.
             let lo = a0 + PIECE_POINTS;
@@ -301,8 +310,7 @@ pub(crate) fn line_arc_chain(
             if lo >= hi {
                 continue;
             }
-            let d2 = |q: &[f64; 2]| (q[0] - foot[0]).powi(2) + (q[1] - foot[1]).powi(2);
-            let Some(cut) = (lo..=hi).min_by(|&x, &y| d2(&flat[x]).total_cmp(&d2(&flat[y]))) else {
+            let Some(cut) = nearest(lo..hi + 1, foot) else {
                 continue;
             };
             let refit = |a: usize, b: usize, f: Fit| -> Fit {
@@ -356,20 +364,16 @@ pub(crate) fn line_arc_chain(
         if let Some((li, cen, r)) = pair {
             for _ in 0..2 {
                 let (a, b, _) = segs[li];
-                let foot = onto(&Fit::Line, a, b, cen);
-                let gap = ((foot[0] - cen[0]).powi(2) + (foot[1] - cen[1]).powi(2)).sqrt() - r;
-                if gap.abs() > TANGENT_GAP * r {
-                    closed = None;
+                closed = tangent_foot(a, b, cen, r);
+                let Some(foot) = closed else {
                     break;
-                }
-                closed = Some(foot);
-                let d2 = |q: &[f64; 2]| (q[0] - foot[0]).powi(2) + (q[1] - foot[1]).powi(2);
+                };
                 let range = if li == 0 {
                     a..b.saturating_sub(PIECE_POINTS)
                 } else {
                     (a + PIECE_POINTS).min(b)..b
                 };
-                let Some(cut) = range.min_by(|&x, &y| d2(&flat[x]).total_cmp(&d2(&flat[y]))) else {
+                let Some(cut) = nearest(range, foot) else {
                     break;
                 };
                 if li == 0 {
