@@ -1,6 +1,8 @@
 //! Clean-up after stage 2: support, duplicates, corners, junctions, merging
 //! smooth chains, straight cubics to lines.
 
+use std::collections::HashSet;
+
 use rayon::prelude::*;
 
 use super::geom::{
@@ -729,6 +731,10 @@ impl Graph {
     fn merge_smooth(&mut self, targets: &[P3], radius: f64, tol: f64, smooth_angle: f64) {
         let cos_lim = -(smooth_angle.to_radians().cos());
         let mut owned = self.assign(targets, radius);
+        // A try depends only on its junction's two curves and their points:
+        // it is not repeated until a merge changes one of them.
+        let mut version = vec![0usize; self.curves.len()];
+        let mut failed: HashSet<[usize; 5]> = HashSet::new();
         loop {
             // The smoothest candidate first.
             let mut cands: Vec<(f64, usize)> = Vec::new();
@@ -755,10 +761,24 @@ impl Graph {
             cands.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
             let mut merged = false;
             for &(_, ji) in &cands {
+                let Some(j) = &self.junctions[ji] else {
+                    continue;
+                };
+                let [(a, _), (b, _)] = j.ends[..] else {
+                    continue;
+                };
+                let key = [ji, a, version[a], b, version[b]];
+                if failed.contains(&key) {
+                    continue;
+                }
                 if self.try_merge(ji, targets, &mut owned, tol) {
+                    // `a` is the merged curve now and `b` is gone.
+                    version[a] += 1;
+                    version[b] += 1;
                     merged = true;
                     break;
                 }
+                failed.insert(key);
             }
             if !merged {
                 return;
