@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand};
 mod calib;
 mod ci;
 mod eval;
+mod refit;
 
 #[derive(Debug, Parser)]
 #[command(name = "xtask", about = "Developer tasks for the nef workspace")]
@@ -68,6 +69,23 @@ enum Task {
         /// Seed of the mutations.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+    },
+    /// Refit the points of an eval run (`cargo xtask eval --out DIR`) with several fitter
+    /// seeds and score each fit: per scene the mean over the seeds and F@0.005's range, to
+    /// tell a fitter change from the seed's luck (written to DIR/refit.json).
+    Refit {
+        /// The eval run's output folder.
+        #[arg(long, default_value = "out/eval")]
+        from: PathBuf,
+        /// Fitter seeds, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "0,1,2")]
+        seeds: Vec<u64>,
+        /// Only scenes whose name contains this.
+        #[arg(long)]
+        filter: Option<String>,
+        /// Where to write the JSON results (default: FROM/refit.json).
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// Run the criterion benchmarks of every crate (or of one with -p), with the
     /// calibration line measured before and after.
@@ -136,6 +154,12 @@ fn main() -> Result<()> {
             out,
             no_docs,
         } => eval::run(suite, filter.as_deref(), steps, &out, !no_docs),
+        Task::Refit {
+            from,
+            seeds,
+            filter,
+            out,
+        } => refit::run(&from, &seeds, filter.as_deref(), out.as_deref()),
         Task::Fuzz {
             inputs,
             target,
