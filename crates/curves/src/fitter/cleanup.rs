@@ -290,6 +290,7 @@ pub(crate) fn run(
             Some(target_tree()),
         );
     }
+    graph.cut_excursions(target_tree(), cfg.min_length);
     graph.finish(
         targets,
         cfg.support_radius,
@@ -349,13 +350,60 @@ fn trim_covered_ends(
     if t1 <= t0 {
         return None;
     }
-    let (_, right) = split_cubic(c, t0);
-    let mid = if t1 < 1.0 {
+    let mid = sub_cubic(c, t0, t1);
+    (approx_length(&mid, 32) >= min_len).then_some(mid)
+}
+
+/// The part of `c` between `t0 < t1` as a cubic.
+fn sub_cubic(c: &[P3; 4], t0: f64, t1: f64) -> [P3; 4] {
+    let right = if t0 > 0.0 { split_cubic(c, t0).1 } else { *c };
+    if t1 < 1.0 {
         split_cubic(&right, (t1 - t0) / (1.0 - t0)).0
     } else {
         right
-    };
-    (approx_length(&mid, 32) >= min_len).then_some(mid)
+    }
+}
+
+/// The parameter ranges of `c` to keep when it strays from the points: each
+/// run of its dense samples farther than [`EXCURSION_NEAR`] from every
+/// target that reaches farther than [`EXCURSION_FAR`] is cut out. `None`
+/// when nothing is cut.
+fn excursion_cuts(c: &[P3; 4], tree: &KdIndex) -> Option<Vec<(f64, f64)>> {
+    let s = dense(c);
+    let n = s.len();
+    let d: Vec<f64> = s
+        .iter()
+        .map(|p| tree.nearest(p).map_or(f64::INFINITY, |(_, d2)| d2.sqrt()))
+        .collect();
+    if d.iter().all(|&x| x <= EXCURSION_FAR) {
+        return None;
+    }
+    let t = |k: usize| k as f64 / (n - 1).max(1) as f64;
+    let mut keep = Vec::new();
+    let mut start = 0;
+    let mut k = 0;
+    while k < n {
+        if d[k] <= EXCURSION_NEAR {
+            k += 1;
+            continue;
+        }
+        let a = k;
+        while k < n && d[k] > EXCURSION_NEAR {
+            k += 1;
+        }
+        if d[a..k].iter().any(|&x| x > EXCURSION_FAR) {
+            // Samples start..a are kept: from the last supported one before
+            // the run to the first after it.
+            if a > start {
+                keep.push((t(start), t(a - 1)));
+            }
+            start = k;
+        }
+    }
+    if start < n {
+        keep.push((t(start), 1.0));
+    }
+    Some(keep)
 }
 
 /// Splits a cubic where its direction turns by more than `angle` degrees
@@ -1012,6 +1060,69 @@ impl Graph {
         }
     }
 
+    /// Cuts every curve where it strays from the points (see
+    /// [`excursion_cuts`]): the parts left keep the curve's junctions at its
+    /// ends and get free ends at the cuts; parts shorter than `min_len` go.
+    fn cut_excursions(&mut self, tree: &KdIndex, min_len: f64) {
+        for i in 0..self.curves.len() {
+            let Some(c) = self.curves[i] else { continue };
+            let Some(keep) = excursion_cuts(&c, tree) else {
+                continue;
+            };
+            let parts: Vec<(f64, f64, [P3; 4])> = keep
+                .into_iter()
+                .map(|(t0, t1)| {
+                    let mut p = sub_cubic(&c, t0, t1);
+                    // Ends kept stay exactly where their junctions are.
+                    if t0 == 0.0 {
+                        p[0] = c[0];
+                    }
+                    if t1 == 1.0 {
+                        p[3] = c[3];
+                    }
+                    (t0, t1, p)
+                })
+                .filter(|(_, _, p)| approx_length(p, 32) >= min_len)
+                .collect();
+            let [at0, at1] = self.at[i];
+            let keeps_start = parts.first().is_some_and(|p| p.0 == 0.0);
+            let keeps_end = parts.last().is_some_and(|p| p.1 == 1.0);
+            // The curve's ends that go leave their junctions.
+            for (j, e, kept) in [(at0, false, keeps_start), (at1, true, keeps_end)] {
+                if let (Some(ji), false) = (j, kept)
+                    && let Some(jj) = &mut self.junctions[ji]
+                {
+                    jj.ends.retain(|&x| x != (i, e));
+                }
+            }
+            self.curves[i] = None;
+            self.at[i] = [None, None];
+            let last = parts.len().saturating_sub(1);
+            for (k, &(t0, t1, p)) in parts.iter().enumerate() {
+                let id = if k == 0 {
+                    i
+                } else {
+                    self.curves.push(None);
+                    self.at.push([None, None]);
+                    self.curves.len() - 1
+                };
+                self.curves[id] = Some(p);
+                let start = if t0 == 0.0 { at0 } else { None };
+                let end = if k == last && t1 == 1.0 { at1 } else { None };
+                self.at[id] = [start, end];
+                if let Some(ji) = end
+                    && let Some(jj) = &mut self.junctions[ji]
+                {
+                    for x in &mut jj.ends {
+                        if *x == (i, true) {
+                            *x = (id, true);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
     /// Adds a straight cubic for each straight run (see [`RunFit`]) of at
     /// least `min_points` targets farther than `radius` from every curve:
     /// the targets linked by gaps under [`MISSED_LINK`] into groups, each
@@ -1491,6 +1602,15 @@ const MIN_ARC_SWEEP: f64 = 5.0;
 /// replaces, whatever the points say.
 const MERGE_GUARD: f64 = 4.0;
 
+/// A curve's dense samples farther than this from every target (spacings)
+/// form a run that is cut out if it reaches [`EXCURSION_FAR`].
+const EXCURSION_NEAR: f64 = 3.0;
+
+/// A curve that strays this far from every target (spacings) is cut there:
+/// nothing in the points supports it, and the refinement has pulled it as
+/// close as its ends allow.
+const EXCURSION_FAR: f64 = 8.0;
+
 /// Adam on the inner control points of `c` (its ends stay) against the
 /// points `idx` of `targets`: the chamfer loss of stage 2 without noise.
 fn polish_inner(c: [P3; 4], targets: &[P3], idx: &[u32]) -> [P3; 4] {
@@ -1869,5 +1989,88 @@ mod tests {
         for c in 0..4 {
             assert_eq!(g.at[c][1], g.at[0][1]);
         }
+    }
+
+    /// Points every half spacing along x from 0 to 100, and a curve from
+    /// (0,0,0) to (100,0,0) that bows 22.5 spacings off them in the middle
+    /// (its refinement could not pull it in: both ends are held).
+    fn bowed() -> (Vec<P3>, [P3; 4]) {
+        let pts: Vec<P3> = (0..=200).map(|i| [0.5 * i as f64, 0.0, 0.0]).collect();
+        let c = [
+            [0.0, 0.0, 0.0],
+            [33.0, 30.0, 0.0],
+            [66.0, 30.0, 0.0],
+            [100.0, 0.0, 0.0],
+        ];
+        (pts, c)
+    }
+
+    #[test]
+    fn a_curve_is_cut_where_it_strays_from_the_points() {
+        let (pts, c) = bowed();
+        let tree = KdIndex::new(&pts);
+        let keep = excursion_cuts(&c, &tree).expect("the bow is cut");
+        assert_eq!(keep.len(), 2, "{keep:?}");
+        assert_eq!(keep[0].0, 0.0);
+        assert_eq!(keep[1].1, 1.0);
+        for &(t0, t1) in &keep {
+            let part = sub_cubic(&c, t0, t1);
+            // Every kept sample lies near the points (the kept ranges end at
+            // the last supported dense sample, half a spacing apart).
+            for p in dense(&part) {
+                let d = tree.nearest(&p).unwrap().1.sqrt();
+                assert!(d <= EXCURSION_NEAR + 0.6, "{p:?} at {d}");
+            }
+        }
+        // The samples between the kept ranges hold the far point.
+        let gap = sub_cubic(&c, keep[0].1, keep[1].0);
+        let far = dense(&gap)
+            .iter()
+            .map(|p| tree.nearest(p).unwrap().1.sqrt())
+            .fold(0.0, f64::max);
+        assert!(far > 20.0, "{far}");
+        // A bow of 5 spacings (under EXCURSION_FAR) stays whole.
+        let low = [c[0], [33.0, 6.6, 0.0], [66.0, 6.6, 0.0], c[3]];
+        assert_eq!(excursion_cuts(&low, &tree), None);
+    }
+
+    #[test]
+    fn cut_parts_keep_the_curves_junctions_and_short_parts_go() {
+        let (mut pts, c) = bowed();
+        // A line leaving the bowed curve's end, so that end is a junction.
+        pts.extend((1..=80).map(|i| [100.0, 0.5 * i as f64, 0.0]));
+        let line = straight([100.0, 0.0, 0.0], [100.0, 40.0, 0.0]);
+        let mut g = Graph::build(vec![c, line], 4.0, 8.0);
+        let ji = g.at[0][1].expect("the curves meet at (100,0,0)");
+        assert_eq!(g.at[1][0], Some(ji));
+        assert_eq!(g.at[0][0], None);
+        let (start, end) = (g.curves[0].unwrap()[0], g.curves[0].unwrap()[3]);
+        let tree = KdIndex::new(&pts);
+        g.cut_excursions(&tree, 3.0);
+        let live: Vec<usize> = (0..g.curves.len())
+            .filter(|&i| g.curves[i].is_some())
+            .collect();
+        assert_eq!(live.len(), 3, "two parts and the line");
+        // The first part keeps the curve's free start and gets a free end;
+        // the last part starts free and ends in the old junction.
+        let first = g.curves[0].unwrap();
+        assert_eq!(first[0], start);
+        assert_eq!(g.at[0], [None, None]);
+        let last = *live.iter().find(|&&i| i >= 2).unwrap();
+        assert_eq!(g.curves[last].unwrap()[3], end);
+        assert_eq!(g.at[last], [None, Some(ji)]);
+        let ends = &g.junctions[ji].as_ref().unwrap().ends;
+        assert!(
+            ends.contains(&(last, true)) && ends.contains(&(1, false)),
+            "{ends:?}"
+        );
+        assert!(!ends.contains(&(0, true)));
+        // With every part too short to keep, the curve goes and leaves the
+        // junction.
+        let mut g = Graph::build(vec![c, line], 4.0, 8.0);
+        g.cut_excursions(&tree, 1000.0);
+        assert!(g.curves[0].is_none());
+        let ends = &g.junctions[ji].as_ref().unwrap().ends;
+        assert_eq!(ends, &vec![(1, false)]);
     }
 }
