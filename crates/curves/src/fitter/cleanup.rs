@@ -1608,8 +1608,9 @@ const EXCURSION_NEAR: f64 = 3.0;
 
 /// A curve that strays this far from every target (spacings) is cut there:
 /// nothing in the points supports it, and the refinement has pulled it as
-/// close as its ends allow.
-const EXCURSION_FAR: f64 = 8.0;
+/// close as its ends allow. At 8, a true line across a 23-spacing gap in its
+/// points (block on block) was cut as well.
+const EXCURSION_FAR: f64 = 10.0;
 
 /// Adam on the inner control points of `c` (its ends stay) against the
 /// points `idx` of `targets`: the chamfer loss of stage 2 without noise.
