@@ -134,11 +134,7 @@ fn table(scenes: &[SceneRuns]) -> String {
 
 /// Fits one scene's points once per seed and scores each fit.
 fn refit_scene(dir: &Path, seeds: &[u64]) -> Result<SceneRuns> {
-    let report_path = dir.join("report.json");
-    let text = std::fs::read_to_string(&report_path)
-        .with_context(|| format!("reading {}", report_path.display()))?;
-    let report: ReconstructReport = serde_json::from_str(&text)
-        .with_context(|| format!("parsing {}", report_path.display()))?;
+    let report = ReconstructReport::read(dir.join("report.json"))?;
     let gt_dir = report.scene.join("gt");
     let gt = nef_eval::load_ground_truth(&gt_dir, None)
         .with_context(|| format!("loading the ground truth of {}", report.scene.display()))?;
@@ -235,10 +231,9 @@ pub fn run(from: &Path, seeds: &[u64], filter: Option<&str>, out: Option<&Path>)
         scenes,
     };
     let path = out.map_or_else(|| from.join("refit.json"), Path::to_path_buf);
-    let tmp = path.with_extension("json.tmp");
-    std::fs::write(&tmp, serde_json::to_string_pretty(&results)?)
-        .with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, &path).with_context(|| format!("writing {}", path.display()))?;
+    nef_io::write_atomic(&path, |w| {
+        serde_json::to_writer_pretty(w, &results).map_err(std::io::Error::from)
+    })?;
     eprintln!("xtask refit: wrote {}", path.display());
     Ok(())
 }

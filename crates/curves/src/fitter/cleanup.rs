@@ -354,7 +354,8 @@ fn trim_covered_ends(
     (approx_length(&mid, 32) >= min_len).then_some(mid)
 }
 
-/// The part of `c` between `t0 < t1` as a cubic.
+/// The part of `c` between `t0 < t1` as a cubic (an end of `c` kept stays
+/// exactly where it was).
 fn sub_cubic(c: &[P3; 4], t0: f64, t1: f64) -> [P3; 4] {
     let right = if t0 > 0.0 { split_cubic(c, t0).1 } else { *c };
     if t1 < 1.0 {
@@ -1071,17 +1072,7 @@ impl Graph {
             };
             let parts: Vec<(f64, f64, [P3; 4])> = keep
                 .into_iter()
-                .map(|(t0, t1)| {
-                    let mut p = sub_cubic(&c, t0, t1);
-                    // Ends kept stay exactly where their junctions are.
-                    if t0 == 0.0 {
-                        p[0] = c[0];
-                    }
-                    if t1 == 1.0 {
-                        p[3] = c[3];
-                    }
-                    (t0, t1, p)
-                })
+                .map(|(t0, t1)| (t0, t1, sub_cubic(&c, t0, t1)))
                 .filter(|(_, _, p)| approx_length(p, 32) >= min_len)
                 .collect();
             let [at0, at1] = self.at[i];
