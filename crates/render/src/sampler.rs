@@ -93,17 +93,14 @@ pub struct OccupancyGrid {
     cells: Vec<bool>,
     /// The cells as bits (x fastest), an eighth of the bytes: the march reads these.
     bits: Vec<u64>,
-    /// Per block of `2^COARSE` cells per axis, the largest empty aligned block around it, as
-    /// `e`: 0 when the block holds an occupied cell, else the block of `2^(COARSE + e - 1)`
-    /// cells per axis holding it is empty. Small enough to stay in cache (32 KB at 128^3),
-    /// and a ray crosses empty space a block at a time.
-    skip: Vec<u8>,
+    /// One bit per block of `2^COARSE` cells per axis (x fastest): whether it holds an
+    /// occupied cell. 4 KB at 128^3, so it stays in the first-level cache while a ray walks
+    /// the blocks.
+    blocks: Vec<u64>,
 }
 
-/// Level of [`OccupancyGrid`]'s skip map: blocks of `2^COARSE` cells per axis.
+/// [`OccupancyGrid`]'s blocks have `2^COARSE` cells per axis.
 const COARSE: usize = 2;
-/// Levels of empty blocks above the skip map's blocks.
-const MAX_LEVEL: usize = 4;
 
 /// Settings of the back-projection initialisation of an [`OccupancyGrid`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -152,47 +149,29 @@ impl OccupancyGrid {
             inv_size: size.map(|s| 1.0 / s),
             cells: vec![true; res * res * res],
             bits: Vec::new(),
-            skip: Vec::new(),
+            blocks: Vec::new(),
         };
         grid.update_blocks();
         grid
     }
 
-    /// Recomputes the empty-block sizes from the cells (after any change of the cells).
+    /// Recomputes the bits and the blocks from the cells (after any change of the cells).
     fn update_blocks(&mut self) {
-        let r = self.res;
-        // occupied[l]: whether any cell of each aligned block of 2^l cells is occupied.
-        let mut occupied: Vec<Vec<bool>> = vec![self.cells.clone()];
-        for l in 1..=COARSE + MAX_LEVEL {
-            let (rl, rp) = (r.div_ceil(1 << l), r.div_ceil(1 << (l - 1)));
-            let prev = &occupied[l - 1];
-            let mut cur = vec![false; rl * rl * rl];
-            for (c, _) in prev.iter().enumerate().filter(|(_, o)| **o) {
-                let (i, j, k) = (c % rp / 2, c / rp % rp / 2, c / (rp * rp) / 2);
-                cur[i + rl * (j + rl * k)] = true;
-            }
-            occupied.push(cur);
-        }
-        let rc = r.div_ceil(1 << COARSE);
-        self.skip = (0..rc * rc * rc)
-            .map(|b| {
-                let (i, j, k) = (b % rc, b / rc % rc, b / (rc * rc));
-                let mut e = 0u8;
-                for l in 0..=MAX_LEVEL {
-                    let rl = rc.div_ceil(1 << l);
-                    if occupied[COARSE + l][(i >> l) + rl * ((j >> l) + rl * (k >> l))] {
-                        break;
-                    }
-                    e = l as u8 + 1;
-                }
-                e
-            })
-            .collect();
+        let (r, rc) = (self.res, self.res.div_ceil(1 << COARSE));
         let mut bits = vec![0u64; self.cells.len().div_ceil(64)];
-        for (i, _) in self.cells.iter().enumerate().filter(|(_, c)| **c) {
-            bits[i / 64] |= 1 << (i % 64);
+        let mut blocks = vec![0u64; (rc * rc * rc).div_ceil(64)];
+        for (c, _) in self.cells.iter().enumerate().filter(|(_, c)| **c) {
+            bits[c / 64] |= 1 << (c % 64);
+            let (i, j, k) = (
+                (c % r) >> COARSE,
+                (c / r % r) >> COARSE,
+                (c / (r * r)) >> COARSE,
+            );
+            let b = i + rc * (j + rc * k);
+            blocks[b / 64] |= 1 << (b % 64);
         }
         self.bits = bits;
+        self.blocks = blocks;
     }
 
     /// Cells per axis.
@@ -254,9 +233,11 @@ impl OccupancyGrid {
     }
 
     /// The distances `t` at `t_start + k step` (`k = 0, 1, ...`, below `t_end`, at most `max`)
-    /// whose points lie in occupied cells, appended to `ts`. Empty blocks are crossed in one
-    /// move, so the cost grows with the length of the ray near occupied cells, not with its
-    /// full length.
+    /// whose points lie in occupied cells, appended to `ts`: exactly the samples of testing
+    /// every one. The ray walks the blocks one wall at a time (a 3D DDA: a compare and an add
+    /// per block, in a bit set that stays in cache), and only the samples of occupied blocks
+    /// are tested, each on its own cell. From one sample before a block to one past it, so
+    /// that rounding at a wall never drops a sample.
     pub(crate) fn march(
         &self,
         ray: &RaySegment,
@@ -269,87 +250,117 @@ impl OccupancyGrid {
         let oq: [f32; 3] =
             std::array::from_fn(|a| (ray.origin[a] - self.min[a]) * self.inv_size[a]);
         let dq: [f32; 3] = std::array::from_fn(|a| ray.dir[a] * self.inv_size[a]);
-        let inv_dq = dq.map(|d| 1.0 / d);
-        if !(t_start.is_finite() && t_end.is_finite() && step > 0.0) {
+        if !(t_start.is_finite()
+            && t_end.is_finite()
+            && step > 0.0
+            && oq.iter().chain(&dq).all(|x| x.is_finite()))
+            || max == 0
+        {
+            // A point with a NaN coordinate lies in no cell.
             return 0;
         }
-        let inv_step = 1.0 / step;
         let (res, n) = (self.res, self.res as f32);
         let rc = res.div_ceil(1 << COARSE);
+        let inv_step = 1.0 / step;
         let at = |k: u32| t_start + k as f32 * step;
-        // The occupied cell holding point q, when inside the grid.
-        let cell = |q: &[f32; 3]| -> Option<(usize, [usize; 3])> {
-            if !(q[0] >= 0.0 && q[0] < n && q[1] >= 0.0 && q[1] < n && q[2] >= 0.0 && q[2] < n) {
-                return None;
+        // The first sample at or before `t` (0 before the start).
+        let before = |t: f32| {
+            let v = (t - t_start) * inv_step;
+            if v >= u32::MAX as f32 {
+                u32::MAX
+            } else if v > 0.0 {
+                v as u32
+            } else {
+                0
             }
-            let ijk = [q[0] as usize, q[1] as usize, q[2] as usize];
-            Some((ijk[0] + res * (ijk[1] + res * ijk[2]), ijk))
         };
-        // Where the ray leaves the aligned block of `size` cells per axis holding q.
-        let exit = |q: &[f32; 3], size: usize| {
-            let mut t_exit = f32::INFINITY;
-            for a in 0..3 {
-                let b = q[a] as usize / size;
-                let wall = if dq[a] > 0.0 {
-                    ((b + 1) * size) as f32
-                } else if dq[a] < 0.0 {
-                    (b * size) as f32
-                } else {
-                    continue;
-                };
-                t_exit = t_exit.min((wall - oq[a]) * inv_dq[a]);
-            }
-            t_exit
-        };
-        let (mut k, mut kept) = (0u32, 0usize);
-        while kept < max {
-            let t = at(k);
-            if t.is_nan() || t >= t_end {
-                break;
-            }
-            let q: [f32; 3] = std::array::from_fn(|a| oq[a] + t * dq[a]);
-            let Some((c, [i, j, l])) = cell(&q) else {
-                k += 1;
-                continue;
-            };
-            let e = self.skip[(i >> COARSE) + rc * ((j >> COARSE) + rc * (l >> COARSE))];
-            if e > 0 {
-                // Leave the empty block. The last sample before the wall (ceil - 1, written
-                // without a libm call) is tested again, for rounding: none is ever skipped.
-                let v = (exit(&q, 1 << (COARSE + e as usize - 1)) - t_start) * inv_step;
-                let next = if v >= (k + 2) as f32 && v < u32::MAX as f32 {
-                    let m = v as u32;
-                    if m as f32 == v { m - 1 } else { m }
-                } else {
-                    k + 1
-                };
-                k = next.max(k + 1);
-                continue;
-            }
-            // An occupied block: test every sample up to its exit on its own cell. These
-            // tests do not depend on each other, so they overlap in the pipeline.
-            let t_stop = exit(&q, 1 << COARSE).min(t_end);
-            if self.bits[c / 64] >> (c % 64) & 1 == 1 {
-                ts.push(t);
-                kept += 1;
-            }
-            k += 1;
-            while kept < max {
+        let kept_before = ts.len();
+        // Tests samples `k..` up to one past `t_stop` on their own cells; returns the next.
+        let test = |mut k: u32, t_stop: f32, ts: &mut Vec<f32>| -> u32 {
+            let t_stop = t_stop + step;
+            while ts.len() - kept_before < max && k < u32::MAX {
                 let t = at(k);
-                if t.is_nan() || t >= t_stop {
+                if t >= t_stop || t >= t_end {
                     break;
                 }
                 let q: [f32; 3] = std::array::from_fn(|a| oq[a] + t * dq[a]);
-                if let Some((c, _)) = cell(&q)
-                    && self.bits[c / 64] >> (c % 64) & 1 == 1
-                {
-                    ts.push(t);
-                    kept += 1;
+                if q[0] >= 0.0 && q[0] < n && q[1] >= 0.0 && q[1] < n && q[2] >= 0.0 && q[2] < n {
+                    let c = q[0] as usize + res * (q[1] as usize + res * q[2] as usize);
+                    if self.bits[c / 64] >> (c % 64) & 1 == 1 {
+                        ts.push(t);
+                    }
                 }
                 k += 1;
             }
+            k
+        };
+        // Where the ray is inside the grid.
+        let (mut t_in, mut t_out) = (t_start, t_end);
+        for a in 0..3 {
+            if dq[a] == 0.0 {
+                if !(oq[a] >= 0.0 && oq[a] < n) {
+                    return 0;
+                }
+            } else {
+                let (ta, tb) = (-oq[a] / dq[a], (n - oq[a]) / dq[a]);
+                t_in = t_in.max(ta.min(tb));
+                t_out = t_out.min(ta.max(tb));
+            }
         }
-        kept
+        if t_in >= t_out {
+            // Outside, or grazing a face: only rounding can put a sample inside.
+            test(before(t_in), t_out, ts);
+            return ts.len() - kept_before;
+        }
+        // The block holding the entry point, clamped against rounding, and the distances to
+        // its walls (a wall behind the entry gives an empty first interval, which is fine).
+        let size = (1usize << COARSE) as f32;
+        let q_in: [f32; 3] = std::array::from_fn(|a| oq[a] + t_in * dq[a]);
+        let mut b: [usize; 3] =
+            std::array::from_fn(|a| ((q_in[a].max(0.0) as usize) >> COARSE).min(rc - 1));
+        let mut bi = b[0] + rc * (b[1] + rc * b[2]);
+        // Per axis: the block index's change across a wall, and the last block before the
+        // grid ends (none when the ray runs parallel to the axis).
+        let mut t_next = [f32::INFINITY; 3];
+        let mut dt = [f32::INFINITY; 3];
+        let mut delta = [0isize; 3];
+        let mut last = [usize::MAX; 3];
+        let stride = [1, rc as isize, (rc * rc) as isize];
+        for a in 0..3 {
+            if dq[a] > 0.0 {
+                t_next[a] = ((b[a] + 1) as f32 * size - oq[a]) / dq[a];
+                dt[a] = size / dq[a];
+                delta[a] = stride[a];
+                last[a] = rc - 1;
+            } else if dq[a] < 0.0 {
+                t_next[a] = (b[a] as f32 * size - oq[a]) / dq[a];
+                dt[a] = -size / dq[a];
+                delta[a] = -stride[a];
+                last[a] = 0;
+            }
+        }
+        let (mut k, mut t_a) = (0u32, t_in);
+        loop {
+            // The nearest wall, without branches: which axis it is is all but random.
+            let a01 = usize::from(t_next[1] < t_next[0]);
+            let a2 = usize::from(t_next[2] < t_next[a01]);
+            let a = a01 + a2 * (2 - a01);
+            let t_b = t_next[a].min(t_out);
+            if self.blocks[bi / 64] >> (bi % 64) & 1 == 1 {
+                k = test(k.max(before(t_a)), t_b, ts);
+                if ts.len() - kept_before >= max {
+                    break;
+                }
+            }
+            if t_b >= t_out || b[a] == last[a] {
+                break;
+            }
+            b[a] = b[a].wrapping_add_signed(delta[a].signum());
+            bi = bi.wrapping_add_signed(delta[a]);
+            t_a = t_b;
+            t_next[a] += dt[a];
+        }
+        ts.len() - kept_before
     }
 
     /// The back-projection initialisation: a cell can only hold an edge if its centre
@@ -554,8 +565,8 @@ mod tests {
             max: Point3::new(1.1, 0.9, 1.3),
         };
         let mut rng = Pcg32::seed_from_u64(7);
-        for trial in 0..20 {
-            let mut grid = OccupancyGrid::full(&bounds, 37);
+        for trial in 0..40 {
+            let mut grid = OccupancyGrid::full(&bounds, [37, 32][trial / 20]);
             // A few occupied blobs, the rest empty.
             let density = [0.0, 0.002, 0.02, 0.3][trial % 4];
             for c in &mut grid.cells {
@@ -563,11 +574,21 @@ mod tests {
             }
             grid.update_blocks();
             for _ in 0..200 {
-                let o: [f32; 3] = std::array::from_fn(|_| rng.random_range(-1.0..2.0));
+                let mut o: [f32; 3] = std::array::from_fn(|_| rng.random_range(-1.0..2.0));
                 let target: [f32; 3] = std::array::from_fn(|_| rng.random_range(0.0..1.0));
+                if trial % 10 == 7 {
+                    // Starting on a face of the grid, or on a block's wall inside it.
+                    let face = [-0.1, 1.1, 0.1 + 1.2 * 4.0 / 37.0][rng.random_range(0..3)];
+                    o[0] = face;
+                }
                 let mut d: [f32; 3] = std::array::from_fn(|a| target[a] - o[a]);
-                if trial == 3 {
+                if trial % 10 == 3 {
                     d[1] = 0.0; // axis-parallel in y
+                }
+                if trial % 10 == 5 {
+                    // along x only, in a plane of cell walls or inside a cell
+                    d = [1.0 - 2.0 * (trial % 2) as f32, 0.0, 0.0];
+                    o[1] = [-0.2 + 1.1 * 8.0 / 37.0, target[1]][rng.random_range(0..2)];
                 }
                 let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
                 let ray = RaySegment {
@@ -576,7 +597,9 @@ mod tests {
                     t0: 0.0,
                     t1: 4.0,
                 };
-                let (t0, step) = (rng.random_range(0.0..0.01), 0.004);
+                // Steps shorter than a cell, and one longer than a block.
+                let step = [0.004, 0.013, 0.15][trial % 3];
+                let t0 = rng.random_range(0.0..0.01);
                 let mut fast = Vec::new();
                 let kept = grid.march(&ray, t0, ray.t1, step, 10_000, &mut fast);
                 let oq: [f32; 3] =
@@ -595,6 +618,12 @@ mod tests {
                 }
                 assert_eq!(kept, fast.len());
                 assert_eq!(fast, slow, "trial {trial}");
+                // A cap keeps the nearest, and appends after what the buffer holds.
+                let mut capped = vec![-1.0];
+                let cap = rng.random_range(1..6);
+                let kept = grid.march(&ray, t0, ray.t1, step, cap, &mut capped);
+                assert_eq!(kept, cap.min(slow.len()));
+                assert_eq!(capped[1..], slow[..kept], "trial {trial}");
             }
         }
         // The sample cap keeps the nearest.
