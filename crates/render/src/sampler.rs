@@ -31,6 +31,18 @@ impl RaySegment {
     }
 }
 
+/// A ray's samples in grid units: sample `k` lies at `oq + t dq` for
+/// `t = t_start + k step`, below `t_end`; at most `cap` distances in the output.
+#[derive(Clone, Copy)]
+struct SampleLine {
+    oq: [f32; 3],
+    dq: [f32; 3],
+    t_start: f32,
+    step: f32,
+    t_end: f32,
+    cap: usize,
+}
+
 /// Chooses sample distances along a ray. Implementations: [`StratifiedSampler`] (the
 /// reference's uniform bins), [`OccupancySampler`] (skips empty space); an importance or GPU
 /// sampler slots in here.
@@ -232,6 +244,38 @@ impl OccupancyGrid {
         Some(i + self.res * (j + self.res * k))
     }
 
+    /// Tests samples `k, k + 1, ...` of `line` up to one past `t_stop` on their own cells,
+    /// appending the occupied ones; returns the next sample. Inlined: it is the inner loop
+    /// of [`OccupancyGrid::march`].
+    #[inline(always)]
+    fn test_samples(&self, line: &SampleLine, mut k: u32, t_stop: f32, ts: &mut Vec<f32>) -> u32 {
+        let (res, n) = (self.res, self.res as f32);
+        let SampleLine {
+            oq,
+            dq,
+            t_start,
+            step,
+            t_end,
+            cap,
+        } = *line;
+        let t_stop = t_stop + step;
+        while ts.len() < cap && k < u32::MAX {
+            let t = t_start + k as f32 * step;
+            if t >= t_stop || t >= t_end {
+                break;
+            }
+            let q: [f32; 3] = std::array::from_fn(|a| oq[a] + t * dq[a]);
+            if q[0] >= 0.0 && q[0] < n && q[1] >= 0.0 && q[1] < n && q[2] >= 0.0 && q[2] < n {
+                let c = q[0] as usize + res * (q[1] as usize + res * q[2] as usize);
+                if self.bits[c / 64] >> (c % 64) & 1 == 1 {
+                    ts.push(t);
+                }
+            }
+            k += 1;
+        }
+        k
+    }
+
     /// The distances `t` at `t_start + k step` (`k = 0, 1, ...`, below `t_end`, at most `max`)
     /// whose points lie in occupied cells, appended to `ts`: exactly the samples of testing
     /// every one. The ray walks the blocks one wall at a time (a 3D DDA: a compare and an add
@@ -262,7 +306,6 @@ impl OccupancyGrid {
         let (res, n) = (self.res, self.res as f32);
         let rc = res.div_ceil(1 << COARSE);
         let inv_step = 1.0 / step;
-        let at = |k: u32| t_start + k as f32 * step;
         // The first sample at or before `t` (0 before the start).
         let before = |t: f32| {
             let v = (t - t_start) * inv_step;
@@ -275,25 +318,15 @@ impl OccupancyGrid {
             }
         };
         let kept_before = ts.len();
-        // Tests samples `k..` up to one past `t_stop` on their own cells; returns the next.
-        let test = |mut k: u32, t_stop: f32, ts: &mut Vec<f32>| -> u32 {
-            let t_stop = t_stop + step;
-            while ts.len() - kept_before < max && k < u32::MAX {
-                let t = at(k);
-                if t >= t_stop || t >= t_end {
-                    break;
-                }
-                let q: [f32; 3] = std::array::from_fn(|a| oq[a] + t * dq[a]);
-                if q[0] >= 0.0 && q[0] < n && q[1] >= 0.0 && q[1] < n && q[2] >= 0.0 && q[2] < n {
-                    let c = q[0] as usize + res * (q[1] as usize + res * q[2] as usize);
-                    if self.bits[c / 64] >> (c % 64) & 1 == 1 {
-                        ts.push(t);
-                    }
-                }
-                k += 1;
-            }
-            k
+        let line = SampleLine {
+            oq,
+            dq,
+            t_start,
+            step,
+            t_end,
+            cap: kept_before + max,
         };
+        let test = |k: u32, t_stop: f32, ts: &mut Vec<f32>| self.test_samples(&line, k, t_stop, ts);
         // Where the ray is inside the grid.
         let (mut t_in, mut t_out) = (t_start, t_end);
         for a in 0..3 {
