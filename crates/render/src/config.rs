@@ -73,9 +73,10 @@ pub enum SamplerConfig {
         /// While a voxel field is coarser than it ends (coarse-to-fine), march with the step
         /// times the ratio of its final to its current resolution: the same volume-rendering
         /// integral, resolved at the field's own cell size, for a fraction of the samples.
-        /// Off in [`TrainConfig::voxel`]: on 00000006 it trains 10 % faster (the first 300
-        /// steps 7.2 s -> 3.0 s) with the same scores, but over the synthetic suite the
-        /// line-only objects' curve recall falls 0.96 -> 0.93 (docs/benchmarks.md).
+        /// Off in [`TrainConfig::voxel`]: over the suite it trains 35 to 45 % faster and
+        /// scores better on average, but the rounded block's curve recall falls 0.81 -> 0.44
+        /// on every fitter seed, and the stepped shaft and cylinder on block get worse too
+        /// (docs/benchmarks.md, nineteenth session).
         #[serde(default)]
         coarse_steps: bool,
     },
