@@ -159,6 +159,16 @@ impl TouchMask {
         }
     }
 
+    /// Sets the bit of parameter `i`.
+    ///
+    /// # Panics
+    /// If `i` lies past the mask (a programming error, not user input).
+    #[inline]
+    pub fn set(&mut self, i: usize) {
+        self.words[i / MASK_BITS] |= 1 << (i % MASK_BITS);
+        self.spans[i / SPAN] = true;
+    }
+
     /// Sets the bits of parameters `start .. start + len` (one grid cell's channels).
     ///
     /// # Panics

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use nef_geometry::Aabb;
 use serde::{Deserialize, Serialize};
 
-use crate::{FieldError, FieldSpec, SpecField};
+use crate::{FieldError, FieldSpec, SpecField, TouchMask};
 
 /// An edge-density field with flat `f32` parameters.
 ///
@@ -54,6 +54,15 @@ pub trait Field: Send + Sync {
     /// parameter"; sparse fields (hash grids) override it.
     fn touched(&self, tape: &Self::Tape, out: &mut Vec<u32>) {
         let _ = (tape, out);
+    }
+
+    /// Sets in `mask` the parameters that [`Field::touched`] lists, with `scratch` holding
+    /// the list on the way. Fields that can set the bits straight from the tape (the voxel
+    /// grid) override it and skip the list.
+    fn mark_touched(&self, tape: &Self::Tape, scratch: &mut Vec<u32>, mask: &mut TouchMask) {
+        scratch.clear();
+        self.touched(tape, scratch);
+        mask.mark(scratch);
     }
 }
 

@@ -310,6 +310,15 @@ impl Field for AnyField {
             _ => {}
         }
     }
+
+    fn mark_touched(&self, tape: &AnyTape, scratch: &mut Vec<u32>, mask: &mut crate::TouchMask) {
+        match (self, tape) {
+            (AnyField::Voxel(f), AnyTape::Voxel(t)) => f.mark_touched(t, scratch, mask),
+            (AnyField::Hashgrid(f), AnyTape::Hashgrid(t)) => f.mark_touched(t, scratch, mask),
+            (AnyField::Mlp(f), AnyTape::Mlp(t)) => f.mark_touched(t, scratch, mask),
+            _ => {}
+        }
+    }
 }
 
 #[cfg(test)]

@@ -9,7 +9,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::{Field, FieldError};
+use crate::{Field, FieldError, TouchMask};
 
 /// How a [`VoxelField`]'s parameters are ordered in memory (and in its files).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -458,6 +458,18 @@ impl Field for VoxelField {
     fn touched(&self, tape: &VoxelTape, out: &mut Vec<u32>) {
         self.touched_indices(tape, out);
     }
+
+    fn mark_touched(&self, tape: &VoxelTape, _scratch: &mut Vec<u32>, mask: &mut TouchMask) {
+        for s in &tape.samples {
+            if s.base == u32::MAX {
+                continue;
+            }
+            for idx in self.corners(s.base) {
+                mask.set(idx);
+                mask.set(idx + self.gray);
+            }
+        }
+    }
 }
 
 #[cfg(test)]
@@ -553,6 +565,38 @@ mod tests {
             }
         }
         assert!(checked > 20);
+    }
+
+    /// Marking straight from the tape sets the bits of the listed indices, no more, in both
+    /// layouts (samples outside the grid included).
+    #[test]
+    fn marking_from_the_tape_sets_the_listed_bits() {
+        for layout in [VoxelLayout::Planar, VoxelLayout::Bricked] {
+            let f = random_field_in(8, 4, layout);
+            let mut rng = rand_pcg::Pcg32::seed_from_u64(5);
+            let pos: Vec<[f32; 3]> = (0..60)
+                .map(|_| std::array::from_fn(|_| rng.random_range(-0.1..1.1)))
+                .collect();
+            let (mut e, mut g) = (vec![0.0; pos.len()], vec![0.0; pos.len()]);
+            let mut tape = VoxelTape::default();
+            f.forward(&pos, &vec![[0.0; 3]; pos.len()], &mut e, &mut g, &mut tape);
+            let mut listed = Vec::new();
+            f.touched_indices(&tape, &mut listed);
+            let mut from_list = TouchMask::new(f.num_params());
+            from_list.mark(&listed);
+            let mut direct = TouchMask::new(f.num_params());
+            f.mark_touched(&tape, &mut Vec::new(), &mut direct);
+            let set = |m: &TouchMask| (0..f.num_params()).filter(|&i| m.contains(i)).count();
+            assert!(set(&direct) > 100);
+            for i in 0..f.num_params() {
+                assert_eq!(
+                    direct.contains(i),
+                    from_list.contains(i),
+                    "{layout:?} param {i}"
+                );
+            }
+            assert_eq!(direct.is_empty(), from_list.is_empty());
+        }
     }
 
     #[test]

@@ -396,9 +396,7 @@ fn forward_backward<F: nef_field::Field>(
         }
     }
     field.backward(&c.tape, &c.d_edge, &c.d_gray, &mut c.grad);
-    c.touched.clear();
-    field.touched(&c.tape, &mut c.touched);
-    c.mask.mark(&c.touched);
+    field.mark_touched(&c.tape, &mut c.touched, &mut c.mask);
 }
 
 /// The training state is written at most once per this many times the last write took
