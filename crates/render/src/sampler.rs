@@ -249,7 +249,6 @@ impl OccupancyGrid {
     /// of [`OccupancyGrid::march`].
     #[inline(always)]
     fn test_samples(&self, line: &SampleLine, mut k: u32, t_stop: f32, ts: &mut Vec<f32>) -> u32 {
-        let (res, n) = (self.res, self.res as f32);
         let SampleLine {
             oq,
             dq,
@@ -265,11 +264,10 @@ impl OccupancyGrid {
                 break;
             }
             let q: [f32; 3] = std::array::from_fn(|a| oq[a] + t * dq[a]);
-            if q[0] >= 0.0 && q[0] < n && q[1] >= 0.0 && q[1] < n && q[2] >= 0.0 && q[2] < n {
-                let c = q[0] as usize + res * (q[1] as usize + res * q[2] as usize);
-                if self.bits[c / 64] >> (c % 64) & 1 == 1 {
-                    ts.push(t);
-                }
+            if let Some(c) = self.cell_at(&q)
+                && self.bits[c / 64] >> (c % 64) & 1 == 1
+            {
+                ts.push(t);
             }
             k += 1;
         }
@@ -326,7 +324,6 @@ impl OccupancyGrid {
             t_end,
             cap: kept_before + max,
         };
-        let test = |k: u32, t_stop: f32, ts: &mut Vec<f32>| self.test_samples(&line, k, t_stop, ts);
         // Where the ray is inside the grid.
         let (mut t_in, mut t_out) = (t_start, t_end);
         for a in 0..3 {
@@ -342,34 +339,34 @@ impl OccupancyGrid {
         }
         if t_in >= t_out {
             // Outside, or grazing a face: only rounding can put a sample inside.
-            test(before(t_in), t_out, ts);
+            self.test_samples(&line, before(t_in), t_out, ts);
             return ts.len() - kept_before;
         }
         // The block holding the entry point, clamped against rounding, and the distances to
         // its walls (a wall behind the entry gives an empty first interval, which is fine).
         let size = (1usize << COARSE) as f32;
         let q_in: [f32; 3] = std::array::from_fn(|a| oq[a] + t_in * dq[a]);
-        let mut b: [usize; 3] =
+        let b: [usize; 3] =
             std::array::from_fn(|a| ((q_in[a].max(0.0) as usize) >> COARSE).min(rc - 1));
         let mut bi = b[0] + rc * (b[1] + rc * b[2]);
-        // Per axis: the block index's change across a wall, and the last block before the
-        // grid ends (none when the ray runs parallel to the axis).
+        // Per axis: the block index's change across a wall, and how many walls are left
+        // before the grid ends (none to cross when the ray runs parallel to the axis).
         let mut t_next = [f32::INFINITY; 3];
         let mut dt = [f32::INFINITY; 3];
         let mut delta = [0isize; 3];
-        let mut last = [usize::MAX; 3];
+        let mut left = [usize::MAX; 3];
         let stride = [1, rc as isize, (rc * rc) as isize];
         for a in 0..3 {
             if dq[a] > 0.0 {
                 t_next[a] = ((b[a] + 1) as f32 * size - oq[a]) / dq[a];
                 dt[a] = size / dq[a];
                 delta[a] = stride[a];
-                last[a] = rc - 1;
+                left[a] = rc - 1 - b[a];
             } else if dq[a] < 0.0 {
                 t_next[a] = (b[a] as f32 * size - oq[a]) / dq[a];
                 dt[a] = -size / dq[a];
                 delta[a] = -stride[a];
-                last[a] = 0;
+                left[a] = b[a];
             }
         }
         let (mut k, mut t_a) = (0u32, t_in);
@@ -380,15 +377,15 @@ impl OccupancyGrid {
             let a = a01 + a2 * (2 - a01);
             let t_b = t_next[a].min(t_out);
             if self.blocks[bi / 64] >> (bi % 64) & 1 == 1 {
-                k = test(k.max(before(t_a)), t_b, ts);
-                if ts.len() - kept_before >= max {
+                k = self.test_samples(&line, k.max(before(t_a)), t_b, ts);
+                if ts.len() >= line.cap {
                     break;
                 }
             }
-            if t_b >= t_out || b[a] == last[a] {
+            if t_b >= t_out || left[a] == 0 {
                 break;
             }
-            b[a] = b[a].wrapping_add_signed(delta[a].signum());
+            left[a] -= 1;
             bi = bi.wrapping_add_signed(delta[a]);
             t_a = t_b;
             t_next[a] += dt[a];
