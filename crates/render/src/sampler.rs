@@ -109,6 +109,10 @@ pub struct OccupancyGrid {
     /// occupied cell. 4 KB at 128^3, so it stays in the first-level cache while a ray walks
     /// the blocks.
     blocks: Vec<u64>,
+    /// The occupied blocks' bounding box, in blocks: `lo..=hi` per axis (`lo > hi` when no
+    /// cell is occupied). The march walks only this box.
+    block_lo: [usize; 3],
+    block_hi: [usize; 3],
 }
 
 /// [`OccupancyGrid`]'s blocks have `2^COARSE` cells per axis.
@@ -162,6 +166,8 @@ impl OccupancyGrid {
             cells: vec![true; res * res * res],
             bits: Vec::new(),
             blocks: Vec::new(),
+            block_lo: [1; 3],
+            block_hi: [0; 3],
         };
         grid.update_blocks();
         grid
@@ -172,18 +178,28 @@ impl OccupancyGrid {
         let (r, rc) = (self.res, self.res.div_ceil(1 << COARSE));
         let mut bits = vec![0u64; self.cells.len().div_ceil(64)];
         let mut blocks = vec![0u64; (rc * rc * rc).div_ceil(64)];
+        let (mut lo, mut hi) = ([usize::MAX; 3], [0; 3]);
         for (c, _) in self.cells.iter().enumerate().filter(|(_, c)| **c) {
             bits[c / 64] |= 1 << (c % 64);
-            let (i, j, k) = (
+            let ijk = [
                 (c % r) >> COARSE,
                 (c / r % r) >> COARSE,
                 (c / (r * r)) >> COARSE,
-            );
-            let b = i + rc * (j + rc * k);
+            ];
+            let b = ijk[0] + rc * (ijk[1] + rc * ijk[2]);
             blocks[b / 64] |= 1 << (b % 64);
+            for a in 0..3 {
+                lo[a] = lo[a].min(ijk[a]);
+                hi[a] = hi[a].max(ijk[a]);
+            }
         }
         self.bits = bits;
         self.blocks = blocks;
+        (self.block_lo, self.block_hi) = if lo[0] == usize::MAX {
+            ([1; 3], [0; 3])
+        } else {
+            (lo, hi)
+        };
     }
 
     /// Cells per axis.
@@ -279,7 +295,8 @@ impl OccupancyGrid {
     /// every one. The ray walks the blocks one wall at a time (a 3D DDA: a compare and an add
     /// per block, in a bit set that stays in cache), and only the samples of occupied blocks
     /// are tested, each on its own cell. From one sample before a block to one past it, so
-    /// that rounding at a wall never drops a sample.
+    /// that rounding at a wall never drops a sample. Only the occupied blocks' bounding box
+    /// is walked: rays that miss it cost a few comparisons.
     pub(crate) fn march(
         &self,
         ray: &RaySegment,
@@ -301,8 +318,16 @@ impl OccupancyGrid {
             // A point with a NaN coordinate lies in no cell.
             return 0;
         }
-        let (res, n) = (self.res, self.res as f32);
-        let rc = res.div_ceil(1 << COARSE);
+        let rc = self.res.div_ceil(1 << COARSE);
+        let (b_lo, b_hi) = (self.block_lo, self.block_hi);
+        if (0..3).any(|a| b_lo[a] > b_hi[a]) {
+            return 0;
+        }
+        // The box of the occupied blocks, in cells (the last block may be partial).
+        let size = (1usize << COARSE) as f32;
+        let box_lo: [f32; 3] = std::array::from_fn(|a| b_lo[a] as f32 * size);
+        let box_hi: [f32; 3] =
+            std::array::from_fn(|a| ((b_hi[a] + 1) as f32 * size).min(self.res as f32));
         let inv_step = 1.0 / step;
         // The first sample at or before `t` (0 before the start).
         let before = |t: f32| {
@@ -324,15 +349,15 @@ impl OccupancyGrid {
             t_end,
             cap: kept_before + max,
         };
-        // Where the ray is inside the grid.
+        // Where the ray is inside the occupied box.
         let (mut t_in, mut t_out) = (t_start, t_end);
         for a in 0..3 {
             if dq[a] == 0.0 {
-                if !(oq[a] >= 0.0 && oq[a] < n) {
+                if !(oq[a] >= box_lo[a] && oq[a] < box_hi[a]) {
                     return 0;
                 }
             } else {
-                let (ta, tb) = (-oq[a] / dq[a], (n - oq[a]) / dq[a]);
+                let (ta, tb) = ((box_lo[a] - oq[a]) / dq[a], (box_hi[a] - oq[a]) / dq[a]);
                 t_in = t_in.max(ta.min(tb));
                 t_out = t_out.min(ta.max(tb));
             }
@@ -342,15 +367,16 @@ impl OccupancyGrid {
             self.test_samples(&line, before(t_in), t_out, ts);
             return ts.len() - kept_before;
         }
-        // The block holding the entry point, clamped against rounding, and the distances to
-        // its walls (a wall behind the entry gives an empty first interval, which is fine).
-        let size = (1usize << COARSE) as f32;
+        // The block holding the entry point, clamped into the box against rounding, and the
+        // distances to its walls (a wall behind the entry gives an empty first interval,
+        // which is fine).
         let q_in: [f32; 3] = std::array::from_fn(|a| oq[a] + t_in * dq[a]);
-        let b: [usize; 3] =
-            std::array::from_fn(|a| ((q_in[a].max(0.0) as usize) >> COARSE).min(rc - 1));
+        let b: [usize; 3] = std::array::from_fn(|a| {
+            ((q_in[a].max(0.0) as usize) >> COARSE).clamp(b_lo[a], b_hi[a])
+        });
         let mut bi = b[0] + rc * (b[1] + rc * b[2]);
         // Per axis: the block index's change across a wall, and how many walls are left
-        // before the grid ends (none to cross when the ray runs parallel to the axis).
+        // before the box ends (none to cross when the ray runs parallel to the axis).
         let mut t_next = [f32::INFINITY; 3];
         let mut dt = [f32::INFINITY; 3];
         let mut delta = [0isize; 3];
@@ -361,12 +387,12 @@ impl OccupancyGrid {
                 t_next[a] = ((b[a] + 1) as f32 * size - oq[a]) / dq[a];
                 dt[a] = size / dq[a];
                 delta[a] = stride[a];
-                left[a] = rc - 1 - b[a];
+                left[a] = b_hi[a] - b[a];
             } else if dq[a] < 0.0 {
                 t_next[a] = (b[a] as f32 * size - oq[a]) / dq[a];
                 dt[a] = -size / dq[a];
                 delta[a] = -stride[a];
-                left[a] = b[a];
+                left[a] = b[a] - b_lo[a];
             }
         }
         let (mut k, mut t_a) = (0u32, t_in);
@@ -601,6 +627,25 @@ mod tests {
             let density = [0.0, 0.002, 0.02, 0.3][trial % 4];
             for c in &mut grid.cells {
                 *c = rng.random::<f32>() < density;
+            }
+            if trial % 5 != 0 {
+                // Occupied only inside a sub-box (from cell 4, block 1's wall, in x on some
+                // trials), so that the march walks less than the grid.
+                let r = grid.res;
+                let lo: [usize; 3] = std::array::from_fn(|a| {
+                    if a == 0 && trial % 2 == 1 {
+                        4
+                    } else {
+                        rng.random_range(0..r / 2)
+                    }
+                });
+                let hi: [usize; 3] = std::array::from_fn(|a| rng.random_range(lo[a]..r));
+                for (c, cell) in grid.cells.iter_mut().enumerate() {
+                    let ijk = [c % r, c / r % r, c / (r * r)];
+                    if (0..3).any(|a| ijk[a] < lo[a] || ijk[a] > hi[a]) {
+                        *cell = false;
+                    }
+                }
             }
             grid.update_blocks();
             for _ in 0..200 {
