@@ -158,6 +158,12 @@ pub fn run(args: &FitArgs, quiet: bool) -> Result<()> {
             s.seconds.cleanup,
             100.0 * s.explained_fraction
         );
+        if s.hidden_creases > 0 {
+            println!(
+                "{} of the lines are hidden creases (a solid's edges that no point lies on)",
+                s.hidden_creases
+            );
+        }
         println!("wrote {}", args.output.display());
         for extra in [&args.obj, &args.bezier].into_iter().flatten() {
             println!("wrote {}", extra.display());

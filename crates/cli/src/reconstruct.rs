@@ -191,6 +191,14 @@ pub fn summary(r: &ReconstructReport) -> String {
             nef_data::EdgeOrigin::DetectedPhoto => "edges detected on the photographs",
         }
     );
+    if c.hidden_creases > 0 {
+        let _ = writeln!(
+            s,
+            "{} of the lines are hidden creases: edges of the solid that no view shows, where two \
+             faces meet at a corner that has only two lines (no point lies on them)",
+            c.hidden_creases
+        );
+    }
     if !r.edge_reason.is_empty() {
         let _ = writeln!(s, "edge maps: {}", r.edge_reason);
     }

@@ -542,3 +542,87 @@ fn a_random_square_closes_for_every_seed() {
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
+
+/// Three plates of thickness 0.1 joined at a corner, as ABC 00000325: the
+/// edges every view shows, and the three concave inner creases from
+/// (0.1, 0.1, 0.1), which renders of one shade on both faces do not show.
+fn three_plates() -> (Vec<Curve>, Vec<Curve>) {
+    let l = |a: [f64; 3], b: [f64; 3]| Curve::line(p(a[0], a[1], a[2]), p(b[0], b[1], b[2]));
+    let visible = vec![
+        l([1.0, 0.0, 0.0], [1.0, 1.0, 0.0]),
+        l([1.0, 1.0, 0.0], [0.0, 1.0, 0.0]),
+        l([0.0, 1.0, 0.0], [0.0, 0.0, 0.0]),
+        l([0.0, 0.0, 0.0], [1.0, 0.0, 0.0]),
+        l([0.0, 0.0, 0.0], [0.0, 0.0, 1.0]),
+        l([1.0, 0.0, 0.0], [1.0, 0.0, 1.0]),
+        l([0.0, 1.0, 0.0], [0.0, 1.0, 1.0]),
+        l([0.0, 0.0, 1.0], [1.0, 0.0, 1.0]),
+        l([0.0, 0.0, 1.0], [0.0, 1.0, 1.0]),
+        l([1.0, 0.0, 1.0], [1.0, 0.1, 1.0]),
+        l([1.0, 0.1, 1.0], [0.1, 0.1, 1.0]),
+        l([0.1, 0.1, 1.0], [0.1, 1.0, 1.0]),
+        l([0.1, 1.0, 1.0], [0.0, 1.0, 1.0]),
+        l([1.0, 0.1, 1.0], [1.0, 0.1, 0.1]),
+        l([1.0, 0.1, 0.1], [1.0, 1.0, 0.1]),
+        l([1.0, 1.0, 0.1], [1.0, 1.0, 0.0]),
+        l([1.0, 1.0, 0.1], [0.1, 1.0, 0.1]),
+        l([0.1, 1.0, 0.1], [0.1, 1.0, 1.0]),
+    ];
+    let hidden = vec![
+        l([0.1, 0.1, 0.1], [1.0, 0.1, 0.1]),
+        l([0.1, 0.1, 0.1], [0.1, 1.0, 0.1]),
+        l([0.1, 0.1, 0.1], [0.1, 0.1, 1.0]),
+    ];
+    (visible, hidden)
+}
+
+/// The fitter adds the three hidden creases, meeting in one junction at the
+/// hidden corner, from the points of the visible edges alone, and every
+/// corner joins three lines; with the step off, the creases are missing.
+#[test]
+fn three_plates_get_their_hidden_creases() {
+    let (visible, hidden) = three_plates();
+    let pts = cloud(&visible, 0.0, 3);
+    let out = fit(&pts, &FitConfig::default()).unwrap();
+    let mut truth = visible.clone();
+    truth.extend(hidden.iter().cloned());
+    let (to_truth, to_fit) = deviations(&out.curves, &truth);
+    assert!(
+        to_truth < TOL,
+        "a fitted sample is {to_truth} from the truth"
+    );
+    assert!(to_fit < TOL + H, "a truth sample is {to_fit} from the fit");
+    // The three creases, and short visible edges the points hold too few
+    // of (the plates' 0.1-long end edges) where their corners miss one.
+    assert!(out.stats.hidden_creases >= 3, "{:?}", out.curves);
+    assert_eq!(out.curves.count_by_kind().lines, out.curves.len());
+    let corner = p(0.1, 0.1, 0.1);
+    let at_corner = out
+        .curves
+        .junctions
+        .iter()
+        .find(|j| (j.position - corner).norm() < TOL)
+        .expect("a junction at the hidden corner");
+    assert_eq!(at_corner.ends.len(), 3);
+    assert!(out.curves.junctions.iter().all(|j| j.ends.len() == 3));
+    assert_eq!(out.curves.junctions.len(), 14);
+    out.curves.validate().unwrap();
+
+    let mut off = FitConfig::default();
+    if let Some(c) = off.cleanup.as_mut() {
+        c.hidden_creases = false;
+    }
+    let plain = fit(&pts, &off).unwrap();
+    assert_eq!(plain.stats.hidden_creases, 0);
+    let hidden_dense = dense(&hidden);
+    let fitted = dense(&plain.curves.curves);
+    let missed = hidden_dense
+        .iter()
+        .filter(|q| nearest(q, &fitted) > TOL + H)
+        .count();
+    assert!(
+        missed * 2 > hidden_dense.len(),
+        "{missed} of {}",
+        hidden_dense.len()
+    );
+}

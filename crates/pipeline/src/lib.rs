@@ -265,6 +265,10 @@ pub struct Counts {
     pub polylines: usize,
     /// Junctions.
     pub junctions: usize,
+    /// Lines the fitter added as a solid's hidden creases: no point lies on them (see
+    /// `nef_curves::CleanupConfig::hidden_creases`).
+    #[serde(default)]
+    pub hidden_creases: usize,
 }
 
 /// `report.json`: what ran, how long each stage took, what came out and how it scored.
@@ -380,7 +384,7 @@ pub fn reconstruct_with(
             extract(&scene, &field, cfg, &staging)
         })?;
     drop(field);
-    let curves = run.stage(Stage::Fit, "fitting".into(), |p| {
+    let (curves, hidden_creases) = run.stage(Stage::Fit, "fitting".into(), |p| {
         fit(fitter, &extraction, p)
     })?;
     // Scored and written in the output frame; previews are drawn in the training frame.
@@ -432,6 +436,7 @@ pub fn reconstruct_with(
             cubics: kinds.cubics,
             polylines: kinds.polylines,
             junctions: curves.junctions.len(),
+            hidden_creases,
         },
         training: trained.summary(),
         extraction: extraction.stats,
@@ -632,12 +637,12 @@ fn extract(
     Ok((extraction, dropped))
 }
 
-/// Fit: curves through the points.
+/// Fit: curves through the points, and how many of them are hidden creases.
 fn fit(
     fitter: &dyn CurveFitter,
     extraction: &Extraction,
     progress: &mut dyn FnMut(f64, String),
-) -> Result<CurveSet, PipelineError> {
+) -> Result<(CurveSet, usize), PipelineError> {
     let out = fitter.fit(&extraction.cloud.points, &mut |p| {
         let (fraction, message) = match p {
             FitProgress::Thinning => (0.0, "thinning".to_string()),
@@ -655,7 +660,7 @@ fn fit(
         };
         progress(fraction, message);
     })?;
-    Ok(out.curves)
+    Ok((out.curves, out.stats.hidden_creases))
 }
 
 /// Evaluate: both protocols against the ground truth, when there is one and scoring is on.

@@ -47,6 +47,7 @@
 mod arcs;
 mod chains;
 mod cleanup;
+mod creases;
 mod geom;
 mod index;
 mod lines;
@@ -315,6 +316,13 @@ pub struct CleanupConfig {
     /// coordinate, spacings); a little more than stage 2's centres the
     /// curves better in thick tubes.
     pub refine_noise: f64,
+    /// Add the hidden creases of solids: where only two lines meet at a
+    /// corner, the line along which the two faces beside it meet, up to
+    /// where it meets another such line or the wireframe. A concave crease
+    /// between faces of the same shade shows in no view, so it has no
+    /// points (the inner creases of ABC 00000325's plates).
+    #[serde(default = "default_hidden_creases")]
+    pub hidden_creases: bool,
 }
 
 impl Default for FitConfig {
@@ -361,6 +369,11 @@ fn default_missed_run_points() -> Option<usize> {
     Some(12)
 }
 
+/// Whether [`CleanupConfig::default`] adds hidden creases.
+fn default_hidden_creases() -> bool {
+    true
+}
+
 /// The arc tolerance of [`CleanupConfig::default`] (spacings).
 fn default_arc_tolerance() -> Option<f64> {
     Some(0.05)
@@ -389,6 +402,7 @@ impl Default for CleanupConfig {
             refine_steps: 150,
             refine_lr: 0.2,
             refine_noise: 1.0,
+            hidden_creases: default_hidden_creases(),
         }
     }
 }
@@ -618,6 +632,9 @@ pub struct FitStats {
     pub cubics: usize,
     /// Junctions in the final set.
     pub junctions: usize,
+    /// Lines added as hidden creases (no points lie on them).
+    #[serde(default)]
+    pub hidden_creases: usize,
     /// Closed chains (loops of curves joined end to end, such as a circle).
     pub closed_chains: usize,
     /// Input points within stage 1's deletion radius of a final curve.
@@ -715,10 +732,11 @@ pub fn fit_with_progress(
     let t_stage2 = t.elapsed();
 
     let t = Instant::now();
+    let mut hidden_creases = 0;
     let result = match &config.cleanup {
         Some(c) => {
             progress(FitProgress::Cleanup);
-            cleanup::run(
+            let mut cleaned = cleanup::run(
                 cubics,
                 &targets,
                 &stage2_targets,
@@ -726,7 +744,11 @@ pub fn fit_with_progress(
                 &config.stage2,
                 config.seed,
                 &mut |_, _| {},
-            )
+            );
+            if c.hidden_creases {
+                hidden_creases = creases::complete(&mut cleaned, &targets);
+            }
+            cleaned
         }
         None => cleanup::Cleaned::plain(cubics),
     };
@@ -746,6 +768,7 @@ pub fn fit_with_progress(
         circles: counts.circles,
         cubics: counts.cubics,
         junctions: set.junctions.len(),
+        hidden_creases,
         closed_chains: result.closed_chains(),
         points_explained: explained,
         explained_fraction: explained as f64 / points.len() as f64,

@@ -1,0 +1,689 @@
+//! Hidden concave creases: edges of a solid that no view shows.
+//!
+//! Where two plates meet at a concave crease and both faces take the same
+//! light, the renders show no edge there, so the field has no points on it.
+//! The wireframe still says where the crease is. A solid's corner joins at
+//! least three edges, so a corner where only two lines meet misses one. That
+//! edge is where the two faces beside the corner meet that are not the two
+//! lines' own face, and each of those faces is the plane of one of the lines
+//! and the line its far end turns into. The missing edge runs from the corner
+//! into both faces until it meets another such edge (at a hidden corner) or
+//! the wireframe.
+
+use std::collections::HashMap;
+
+use super::cleanup::{Cleaned, JunctionOut, Piece, supported};
+use super::geom::{norm, unit};
+use super::index::{KdIndex, P3, dot, sub};
+
+/// Least angle between a corner's two lines, and between two faces, for
+/// either to count as distinct (sine).
+const MIN_SIN: f64 = 0.5;
+
+/// Least angle between a new edge and each of its faces' lines' side
+/// (sine): the edge must run into both faces.
+const MIN_SIDE: f64 = 0.17;
+
+/// Distance (spacings) within which two new edges meet, or a new edge meets
+/// the wireframe.
+const MEET: f64 = 2.5;
+
+/// Shortest new edge (spacings).
+const MIN_LEN: f64 = 4.0;
+
+/// Rounds: a hidden corner made in one round is a corner of the next.
+const ROUNDS: usize = 4;
+
+fn cross(a: &P3, b: &P3) -> P3 {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+fn at(o: &P3, d: &P3, s: f64) -> P3 {
+    [o[0] + s * d[0], o[1] + s * d[1], o[2] + s * d[2]]
+}
+
+/// A corner's missing edge: from `origin` (junction `junction`) along `dir`.
+#[derive(Debug, Clone, Copy)]
+struct Ray {
+    origin: P3,
+    dir: P3,
+    junction: usize,
+}
+
+/// Where a ray ends.
+#[derive(Debug, Clone, Copy)]
+enum Stop {
+    /// At the hidden corner where it meets ray `other`.
+    Meet { other: usize, point: P3 },
+    /// On the wireframe: at junction `junction`.
+    Junction { junction: usize },
+    /// On the wireframe: at the free end of a curve.
+    FreeEnd { curve: usize, at_end: bool },
+    /// On the wireframe: inside line `curve`, split there.
+    Split { curve: usize, point: P3 },
+}
+
+/// The direction of line `l` away from its end `at_end`, and that end's
+/// opposite.
+fn outgoing(l: &[P3; 2], at_end: bool) -> P3 {
+    if at_end {
+        sub(&l[0], &l[1])
+    } else {
+        sub(&l[1], &l[0])
+    }
+}
+
+/// Farthest a free line end is extended to close a corner (spacings).
+const CLOSE_REACH: f64 = 64.0;
+
+/// Adds the hidden creases of `c`; returns how many lines were added.
+/// Only lines take part: a crease between curved faces is not a line.
+/// First two free line ends whose lines meet ahead of both are extended to
+/// that corner where the `points` run along both extensions: a
+/// solid's edges have no free ends, and a corner left open hides the
+/// corner's missing edge (a rounded corner's points leave the lines, so it
+/// stays open).
+pub(crate) fn complete(c: &mut Cleaned, points: &[P3]) -> usize {
+    close_corners(c, points);
+    let before = c.curves.len();
+    for _ in 0..ROUNDS {
+        if !round(c) {
+            break;
+        }
+    }
+    c.curves.len() - before
+}
+
+/// Extends pairs of free line ends to the corner where their lines meet
+/// (within [`MEET`], ahead of both ends, at most [`CLOSE_REACH`] on, the
+/// points running along both extensions), nearest corners first; returns
+/// how many corners were closed.
+fn close_corners(c: &mut Cleaned, points: &[P3]) -> usize {
+    let joined: std::collections::HashSet<(usize, bool)> = c
+        .junctions
+        .iter()
+        .flat_map(|j| j.ends.iter().copied())
+        .collect();
+    let free: Vec<(usize, bool, Ray)> = (0..c.curves.len())
+        .flat_map(|k| [(k, false), (k, true)])
+        .filter(|e| !joined.contains(e))
+        .filter_map(|(k, e)| {
+            let l = line(c, k)?;
+            let dir = unit(&outgoing(l, !e))?;
+            Some((
+                k,
+                e,
+                Ray {
+                    origin: l[usize::from(e)],
+                    dir,
+                    junction: usize::MAX,
+                },
+            ))
+        })
+        .collect();
+    let mut pairs = Vec::new();
+    for (i, a) in free.iter().enumerate() {
+        for (j, b) in free.iter().enumerate().skip(i + 1) {
+            if a.0 == b.0 || norm(&cross(&a.2.dir, &b.2.dir)) < MIN_SIN {
+                continue;
+            }
+            let Some((s, u, gap)) = approach(&a.2, &b.2) else {
+                continue;
+            };
+            if gap < MEET && s > -MEET && u > -MEET && s.max(u) < CLOSE_REACH {
+                pairs.push((s.max(u), i, j, s, u));
+            }
+        }
+    }
+    if pairs.is_empty() {
+        return 0;
+    }
+    pairs.sort_by(|x, y| x.0.total_cmp(&y.0).then((x.1, x.2).cmp(&(y.1, y.2))));
+    let tree = KdIndex::new(points);
+    let mut used = vec![false; free.len()];
+    let mut closed = 0;
+    for (_, i, j, s, u) in pairs {
+        if used[i] || used[j] {
+            continue;
+        }
+        let (a, b) = (&free[i], &free[j]);
+        let m = at(&a.2.origin, &a.2.dir, s);
+        let n = at(&b.2.origin, &b.2.dir, u);
+        let corner = [0, 1, 2].map(|k| 0.5 * (m[k] + n[k]));
+        if !supported(&tree, &a.2.origin, &corner) || !supported(&tree, &b.2.origin, &corner) {
+            continue;
+        }
+        for &(k, e, _) in [a, b] {
+            if let Piece::Line(l) = &mut c.curves[k] {
+                l[usize::from(e)] = corner;
+            }
+        }
+        c.junctions.push(JunctionOut {
+            position: corner,
+            ends: vec![(a.0, a.1), (b.0, b.1)],
+        });
+        used[i] = true;
+        used[j] = true;
+        closed += 1;
+    }
+    closed
+}
+
+fn line(c: &Cleaned, i: usize) -> Option<&[P3; 2]> {
+    match c.curves.get(i) {
+        Some(Piece::Line(l)) => Some(l),
+        _ => None,
+    }
+}
+
+/// The face beside line `ci` at its far end from the corner: the plane of
+/// the line and the line its far end turns into, if exactly one such line
+/// leaves the plane `n0` of the corner's own two lines. Its normal and the
+/// side of line `ci` the face lies on.
+fn face(
+    c: &Cleaned,
+    at_junction: &HashMap<(usize, bool), usize>,
+    ci: usize,
+    corner_end: bool,
+    n0: &P3,
+) -> Option<(P3, P3)> {
+    let l = line(c, ci)?;
+    let d = unit(&outgoing(l, corner_end))?;
+    let far = *at_junction.get(&(ci, !corner_end))?;
+    let mut found = None;
+    for &(k, e) in &c.junctions[far].ends {
+        if k == ci {
+            continue;
+        }
+        let Some(lk) = line(c, k) else { continue };
+        let Some(dk) = unit(&outgoing(lk, e)) else {
+            continue;
+        };
+        let n = cross(&d, &dk);
+        if norm(&n) < MIN_SIN {
+            continue;
+        }
+        let n = unit(&n)?;
+        if norm(&cross(&n, n0)) < MIN_SIN {
+            continue; // the corner's own face
+        }
+        if found.is_some() {
+            return None; // two faces: which one is not known
+        }
+        let side = sub(
+            &dk,
+            &[
+                d[0] * dot(&dk, &d),
+                d[1] * dot(&dk, &d),
+                d[2] * dot(&dk, &d),
+            ],
+        );
+        found = Some((n, unit(&side)?));
+    }
+    found
+}
+
+/// The missing edge of junction `j`, if it is a corner of two lines with a
+/// face found beside each.
+fn ray_of(c: &Cleaned, at_junction: &HashMap<(usize, bool), usize>, j: usize) -> Option<Ray> {
+    let jn = &c.junctions[j];
+    let [(a, ea), (b, eb)] = jn.ends[..] else {
+        return None;
+    };
+    let da = unit(&outgoing(line(c, a)?, ea))?;
+    let db = unit(&outgoing(line(c, b)?, eb))?;
+    let n0 = cross(&da, &db);
+    if norm(&n0) < MIN_SIN {
+        return None;
+    }
+    let n0 = unit(&n0)?;
+    let (na, sa) = face(c, at_junction, a, ea, &n0)?;
+    let (nb, sb) = face(c, at_junction, b, eb, &n0)?;
+    let e = cross(&na, &nb);
+    if norm(&e) < MIN_SIN {
+        return None;
+    }
+    let mut e = unit(&e)?;
+    if dot(&e, &sa) < 0.0 {
+        e = e.map(|x| -x);
+    }
+    if dot(&e, &sa) < MIN_SIDE || dot(&e, &sb) < MIN_SIDE || dot(&e, &n0).abs() < MIN_SIN {
+        return None;
+    }
+    Some(Ray {
+        origin: jn.position,
+        dir: e,
+        junction: j,
+    })
+}
+
+/// Closest approach of two rays: their parameters and distance.
+fn approach(r: &Ray, q: &Ray) -> Option<(f64, f64, f64)> {
+    let w = sub(&r.origin, &q.origin);
+    let b = dot(&r.dir, &q.dir);
+    let den = 1.0 - b * b;
+    if den < 1e-6 {
+        return None;
+    }
+    let (dr, dq) = (dot(&r.dir, &w), dot(&q.dir, &w));
+    let s = (b * dq - dr) / den;
+    let u = (dq - b * dr) / den;
+    let gap = norm(&sub(&at(&r.origin, &r.dir, s), &at(&q.origin, &q.dir, u)));
+    Some((s, u, gap))
+}
+
+/// One round: every corner's ray, where each stops, and the new lines.
+/// Returns whether anything was added.
+fn round(c: &mut Cleaned) -> bool {
+    let mut at_junction = HashMap::new();
+    for (j, jn) in c.junctions.iter().enumerate() {
+        for &(k, e) in &jn.ends {
+            at_junction.insert((k, e), j);
+        }
+    }
+    let rays: Vec<Ray> = (0..c.junctions.len())
+        .filter_map(|j| ray_of(c, &at_junction, j))
+        .collect();
+    if rays.is_empty() {
+        return false;
+    }
+    // The wireframe, densely sampled, for the rays' stops on it.
+    let mut samples = Vec::new();
+    let mut owner = Vec::new();
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    for (k, p) in c.curves.iter().enumerate() {
+        for s in p.dense() {
+            for a in 0..3 {
+                lo[a] = lo[a].min(s[a]);
+                hi[a] = hi[a].max(s[a]);
+            }
+            samples.push(s);
+            owner.push(k);
+        }
+    }
+    if samples.is_empty() {
+        return false;
+    }
+    let reach = norm(&sub(&hi, &lo));
+    let tree = KdIndex::new(&samples);
+    let stops: Vec<Option<(f64, Stop)>> = rays
+        .iter()
+        .enumerate()
+        .map(|(i, r)| {
+            let own: Vec<usize> = c.junctions[r.junction].ends.iter().map(|e| e.0).collect();
+            let mut best: Option<(f64, Stop)> = None;
+            for (k, q) in rays.iter().enumerate() {
+                if k == i {
+                    continue;
+                }
+                if let Some((s, u, gap)) = approach(r, q)
+                    && s > MIN_LEN
+                    && u > MIN_LEN
+                    && s < reach
+                    && gap < MEET
+                    && best.is_none_or(|b| s < b.0)
+                {
+                    let m = at(&r.origin, &r.dir, s);
+                    let n = at(&q.origin, &q.dir, u);
+                    let point = [0, 1, 2].map(|a| 0.5 * (m[a] + n[a]));
+                    best = Some((s, Stop::Meet { other: k, point }));
+                }
+            }
+            let limit = best.map_or(reach, |b| b.0);
+            if let Some((s, stop)) = wireframe_stop(c, r, &own, &tree, &owner, limit) {
+                best = Some((s, stop));
+            }
+            best
+        })
+        .collect();
+    apply(c, &rays, &stops)
+}
+
+/// Where ray `r` first comes within [`MEET`] of a curve other than its own
+/// corner's (`own`), before `limit`, at a junction, a free curve end or
+/// inside a line. A pass by the inside of another curve does not stop it.
+fn wireframe_stop(
+    c: &Cleaned,
+    r: &Ray,
+    own: &[usize],
+    tree: &KdIndex,
+    owner: &[usize],
+    limit: f64,
+) -> Option<(f64, Stop)> {
+    let step = 0.25;
+    let mut s = MIN_LEN;
+    while s < limit {
+        // The next pass near the wireframe, at its nearest approach.
+        let mut hit: Option<(f64, usize, f64)> = None;
+        while s < limit {
+            let p = at(&r.origin, &r.dir, s);
+            match tree.nearest(&p) {
+                Some((k, d2)) if d2 < MEET * MEET && !own.contains(&owner[k]) => {
+                    if hit.is_some_and(|h| d2 >= h.2) {
+                        break;
+                    }
+                    hit = Some((s, owner[k], d2));
+                }
+                _ if hit.is_some() => break,
+                _ => {}
+            }
+            s += step;
+        }
+        let (s_hit, curve, _) = hit?;
+        if let Some(stop) = stop_at(c, r, curve, &at(&r.origin, &r.dir, s_hit)) {
+            return stop.map(|stop| (s_hit, stop));
+        }
+        s += step;
+    }
+    None
+}
+
+/// What ray `r` meets at `p` near `curve`: `Some(None)` when it ends there
+/// without a line (its own corner), `None` when it passes on.
+fn stop_at(c: &Cleaned, r: &Ray, curve: usize, p: &P3) -> Option<Option<Stop>> {
+    let near = |q: &P3| norm(&sub(q, p)) < MEET;
+    if let Some(j) = c.junctions.iter().position(|j| near(&j.position)) {
+        return Some((j != r.junction).then_some(Stop::Junction { junction: j }));
+    }
+    let in_junction = |k: usize, e: bool| c.junctions.iter().any(|j| j.ends.contains(&(k, e)));
+    for at_end in [false, true] {
+        let end = match &c.curves[curve] {
+            Piece::Line(l) => l[usize::from(at_end)],
+            Piece::Arc(a) => a[if at_end { 2 } else { 0 }],
+            Piece::Cubic(q) => q[if at_end { 3 } else { 0 }],
+            Piece::Circle(_) => continue,
+        };
+        if near(&end) && !in_junction(curve, at_end) {
+            return Some(Some(Stop::FreeEnd { curve, at_end }));
+        }
+    }
+    let Piece::Line(l) = &c.curves[curve] else {
+        return None;
+    };
+    let d = sub(&l[1], &l[0]);
+    let len = norm(&d);
+    let t = if len > 0.0 {
+        dot(&sub(p, &l[0]), &d) / (len * len)
+    } else {
+        0.0
+    };
+    (t * len > MIN_LEN && (1.0 - t) * len > MIN_LEN).then_some(Some(Stop::Split {
+        curve,
+        point: at(&l[0], &d, t),
+    }))
+}
+
+/// Adds the new lines: a pair of rays that meet each other first makes a
+/// hidden corner; a ray that stops on the wireframe joins it there. A curve
+/// or junction that one stop has changed is left to the next round for the
+/// others (so two rays that run into each other's corners add one line).
+fn apply(c: &mut Cleaned, rays: &[Ray], stops: &[Option<(f64, Stop)>]) -> bool {
+    let mut changed = false;
+    let mut busy_curve = vec![false; c.curves.len()];
+    let mut busy = vec![false; c.junctions.len()];
+    let add_line = |c: &mut Cleaned, r: &Ray, end: P3| -> usize {
+        c.curves.push(Piece::Line([r.origin, end]));
+        let k = c.curves.len() - 1;
+        c.junctions[r.junction].ends.push((k, false));
+        k
+    };
+    for (i, stop) in stops.iter().enumerate() {
+        let Some((_, stop)) = *stop else { continue };
+        let r = &rays[i];
+        if busy[r.junction] {
+            continue;
+        }
+        match stop {
+            Stop::Meet { other, point } => {
+                let mutual =
+                    matches!(stops[other], Some((_, Stop::Meet { other: o, .. })) if o == i);
+                if !mutual || busy[rays[other].junction] {
+                    continue;
+                }
+                let a = add_line(c, r, point);
+                let b = add_line(c, &rays[other], point);
+                c.junctions.push(JunctionOut {
+                    position: point,
+                    ends: vec![(a, true), (b, true)],
+                });
+                busy[rays[other].junction] = true;
+            }
+            Stop::Junction { junction } => {
+                if busy[junction] {
+                    continue;
+                }
+                let p = c.junctions[junction].position;
+                let k = add_line(c, r, p);
+                c.junctions[junction].ends.push((k, true));
+                busy[junction] = true;
+            }
+            Stop::FreeEnd { curve, at_end } => {
+                if busy_curve[curve] {
+                    continue;
+                }
+                let p = match &c.curves[curve] {
+                    Piece::Line(l) => l[usize::from(at_end)],
+                    Piece::Arc(a) => a[if at_end { 2 } else { 0 }],
+                    Piece::Cubic(q) => q[if at_end { 3 } else { 0 }],
+                    Piece::Circle(_) => continue,
+                };
+                let k = add_line(c, r, p);
+                c.junctions.push(JunctionOut {
+                    position: p,
+                    ends: vec![(curve, at_end), (k, true)],
+                });
+                busy_curve[curve] = true;
+            }
+            Stop::Split { curve, point } => {
+                let Piece::Line(l) = c.curves[curve] else {
+                    continue;
+                };
+                if busy_curve[curve] {
+                    continue;
+                }
+                // The line's second half becomes a new curve, and its end's
+                // junction follows it.
+                c.curves[curve] = Piece::Line([l[0], point]);
+                c.curves.push(Piece::Line([point, l[1]]));
+                let tail = c.curves.len() - 1;
+                for j in &mut c.junctions {
+                    for e in &mut j.ends {
+                        if *e == (curve, true) {
+                            *e = (tail, true);
+                        }
+                    }
+                }
+                let k = add_line(c, r, point);
+                c.junctions.push(JunctionOut {
+                    position: point,
+                    ends: vec![(curve, true), (tail, false), (k, true)],
+                });
+                busy_curve[curve] = true;
+            }
+        }
+        busy[r.junction] = true;
+        busy.resize(c.junctions.len(), true);
+        busy_curve.resize(c.curves.len(), true);
+        changed = true;
+    }
+    changed
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The three-plate corner of ABC 00000325, in spacings: plates of
+    /// thickness 10 along the three axes, 100 long, meeting at a concave
+    /// corner at (10, 10, 10). Every outer edge is there; the three inner
+    /// creases from (10, 10, 10) are not.
+    fn plates() -> Cleaned {
+        let p = |x: f64, y: f64, z: f64| [x, y, z];
+        let segs = [
+            // floor (z in 0..10): its top face's outer edges
+            (p(100.0, 10.0, 10.0), p(100.0, 100.0, 10.0)),
+            (p(10.0, 100.0, 10.0), p(100.0, 100.0, 10.0)),
+            // wall y in 0..10: its inner face's outer edges
+            (p(100.0, 10.0, 10.0), p(100.0, 10.0, 100.0)),
+            (p(100.0, 10.0, 100.0), p(10.0, 10.0, 100.0)),
+            // wall x in 0..10: its inner face's outer edges
+            (p(10.0, 100.0, 10.0), p(10.0, 100.0, 100.0)),
+            (p(10.0, 100.0, 100.0), p(10.0, 10.0, 100.0)),
+            // the end faces' other edges, one per corner above
+            (p(100.0, 100.0, 10.0), p(100.0, 100.0, 0.0)),
+            (p(100.0, 10.0, 100.0), p(100.0, 0.0, 100.0)),
+            (p(10.0, 100.0, 100.0), p(0.0, 100.0, 100.0)),
+        ];
+        let curves: Vec<Piece> = segs.iter().map(|&(a, b)| Piece::Line([a, b])).collect();
+        let mut junctions: Vec<JunctionOut> = Vec::new();
+        for (k, &(a, b)) in segs.iter().enumerate() {
+            for (q, e) in [(a, false), (b, true)] {
+                match junctions
+                    .iter_mut()
+                    .find(|j| norm(&sub(&j.position, &q)) < 1e-9)
+                {
+                    Some(j) => j.ends.push((k, e)),
+                    None => junctions.push(JunctionOut {
+                        position: q,
+                        ends: vec![(k, e)],
+                    }),
+                }
+            }
+        }
+        // Free ends (the far ends of the last three) are no junctions.
+        junctions.retain(|j| j.ends.len() > 1);
+        Cleaned { curves, junctions }
+    }
+
+    fn has_line(c: &Cleaned, a: P3, b: P3, tol: f64) -> bool {
+        c.curves.iter().any(|p| match p {
+            Piece::Line(l) => {
+                let d = |x: &P3, y: &P3| norm(&sub(x, y));
+                (d(&l[0], &a) < tol && d(&l[1], &b) < tol)
+                    || (d(&l[0], &b) < tol && d(&l[1], &a) < tol)
+            }
+            _ => false,
+        })
+    }
+
+    #[test]
+    fn the_three_hidden_creases_of_a_plate_corner_are_found() {
+        let mut c = plates();
+        let added = complete(&mut c, &[]);
+        assert_eq!(added, 3, "{:?}", c.curves);
+        let corner = [10.0, 10.0, 10.0];
+        assert!(has_line(&c, [100.0, 10.0, 10.0], corner, 1e-6));
+        assert!(has_line(&c, [10.0, 100.0, 10.0], corner, 1e-6));
+        assert!(has_line(&c, [10.0, 10.0, 100.0], corner, 1e-6));
+        // One hidden corner joins all three, and no corner is left with two.
+        let j = c
+            .junctions
+            .iter()
+            .find(|j| norm(&sub(&j.position, &corner)) < 1e-6)
+            .expect("the hidden corner");
+        assert_eq!(j.ends.len(), 3);
+        assert!(c.junctions.iter().all(|j| j.ends.len() >= 3));
+    }
+
+    #[test]
+    fn a_complete_box_and_a_flat_polygon_get_nothing() {
+        // A box: every corner joins three lines.
+        let v = |i: usize| {
+            [
+                [0.0, 0.0, 0.0],
+                [50.0, 0.0, 0.0],
+                [50.0, 30.0, 0.0],
+                [0.0, 30.0, 0.0],
+            ][i % 4]
+        };
+        let mut curves = Vec::new();
+        for i in 0..4 {
+            let (a, b) = (v(i), v(i + 1));
+            curves.push(Piece::Line([a, b]));
+            curves.push(Piece::Line([[a[0], a[1], 20.0], [b[0], b[1], 20.0]]));
+            curves.push(Piece::Line([a, [a[0], a[1], 20.0]]));
+        }
+        let mut junctions: Vec<JunctionOut> = Vec::new();
+        for (k, p) in curves.iter().enumerate() {
+            let Piece::Line(l) = p else { unreachable!() };
+            for (q, e) in [(l[0], false), (l[1], true)] {
+                match junctions
+                    .iter_mut()
+                    .find(|j| norm(&sub(&j.position, &q)) < 1e-9)
+                {
+                    Some(j) => j.ends.push((k, e)),
+                    None => junctions.push(JunctionOut {
+                        position: q,
+                        ends: vec![(k, e)],
+                    }),
+                }
+            }
+        }
+        let mut boxed = Cleaned {
+            curves: curves.clone(),
+            junctions: junctions.clone(),
+        };
+        assert_eq!(complete(&mut boxed, &[]), 0);
+        // A flat rectangle: corners of two lines, but every face is the
+        // rectangle's own plane.
+        let rect: Vec<Piece> = (0..4).map(|i| Piece::Line([v(i), v(i + 1)])).collect();
+        let mut flat = Cleaned {
+            curves: rect,
+            junctions: (0..4)
+                .map(|i| JunctionOut {
+                    position: v(i),
+                    ends: vec![((i + 3) % 4, true), (i, false)],
+                })
+                .collect(),
+        };
+        assert_eq!(complete(&mut flat, &[]), 0);
+    }
+
+    #[test]
+    fn an_open_corner_closes_where_its_lines_meet() {
+        // Two lines stopping 20 and 30 spacings short of their corner, a
+        // third whose line passes behind its free end, and a parallel pair.
+        let mut c = Cleaned {
+            curves: vec![
+                Piece::Line([[100.0, 0.0, 0.0], [20.0, 0.0, 0.0]]),
+                Piece::Line([[0.0, 30.0, 0.0], [0.0, 100.0, 0.0]]),
+                Piece::Line([[50.0, 50.0, 0.0], [50.0, 80.0, 0.0]]),
+                Piece::Line([[200.0, 0.0, 10.0], [300.0, 0.0, 10.0]]),
+                Piece::Line([[200.0, 5.0, 10.0], [300.0, 5.0, 10.0]]),
+            ],
+            junctions: Vec::new(),
+        };
+        // Points along both lines' full length, up to the corner.
+        let mut pts: Vec<P3> = (0..=100).map(|i| [f64::from(i), 0.0, 0.0]).collect();
+        pts.extend((0..=100).map(|i| [0.0, f64::from(i), 0.0]));
+        assert_eq!(close_corners(&mut c.clone(), &pts[20..120]), 0);
+        assert_eq!(close_corners(&mut c, &pts), 1);
+        assert_eq!(
+            c.curves[0],
+            Piece::Line([[100.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+        );
+        assert_eq!(
+            c.curves[1],
+            Piece::Line([[0.0, 0.0, 0.0], [0.0, 100.0, 0.0]])
+        );
+        assert_eq!(c.junctions.len(), 1);
+        assert_eq!(c.junctions[0].ends, vec![(0, true), (1, false)]);
+        assert_eq!(
+            c.curves[2],
+            Piece::Line([[50.0, 50.0, 0.0], [50.0, 80.0, 0.0]])
+        );
+        // Farther than the reach: left open.
+        let mut far = Cleaned {
+            curves: vec![
+                Piece::Line([[200.0, 0.0, 0.0], [100.0, 0.0, 0.0]]),
+                Piece::Line([[0.0, 0.0, 0.0], [0.0, 100.0, 0.0]]),
+            ],
+            junctions: Vec::new(),
+        };
+        assert_eq!(close_corners(&mut far, &pts), 0);
+    }
+}
