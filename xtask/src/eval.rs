@@ -47,6 +47,19 @@ const DOCS: &str = "docs/benchmarks.md";
 const START: &str = "<!-- xtask-eval:start -->";
 const END: &str = "<!-- xtask-eval:end -->";
 
+/// Where `cargo build --release` puts binary `name`: under `CARGO_TARGET_DIR` when that is
+/// set (cargo builds there, so `target/` may hold a stale binary), else `target/`.
+fn release_binary(name: &str) -> PathBuf {
+    target_dir(std::env::var_os("CARGO_TARGET_DIR"))
+        .join("release")
+        .join(format!("{name}{}", std::env::consts::EXE_SUFFIX))
+}
+
+fn target_dir(var: Option<std::ffi::OsString>) -> PathBuf {
+    var.filter(|v| !v.is_empty())
+        .map_or_else(|| PathBuf::from("target"), PathBuf::from)
+}
+
 pub fn run(
     suite: SuiteArg,
     filter: Option<&str>,
@@ -57,7 +70,7 @@ pub fn run(
     let mut build = cargo();
     build.args(["build", "--release", "-p", "nef-cli"]);
     run_cmd(build)?;
-    let nef = PathBuf::from("target/release/nef");
+    let nef = release_binary("nef");
     let mut jobs = Vec::new();
     if matches!(suite, SuiteArg::Synthetic | SuiteArg::All) {
         jobs.extend(synthetic_jobs(&nef, filter)?);
@@ -327,4 +340,19 @@ fn update_docs(table: &str) -> Result<()> {
         _ => format!("{}\n{}\n", old.trim_end(), block),
     };
     std::fs::write(DOCS, new).with_context(|| format!("writing {DOCS}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_binary_is_looked_for_where_cargo_builds_it() {
+        assert_eq!(target_dir(None), PathBuf::from("target"));
+        assert_eq!(target_dir(Some("".into())), PathBuf::from("target"));
+        assert_eq!(
+            target_dir(Some("/tmp/elsewhere".into())),
+            PathBuf::from("/tmp/elsewhere")
+        );
+    }
 }
