@@ -31,6 +31,9 @@ const MEET: f64 = 2.5;
 /// Shortest new edge (spacings).
 const MIN_LEN: f64 = 4.0;
 
+/// Step (spacings) at which a new edge probes for the wireframe.
+const PROBE: f64 = 0.25;
+
 /// Rounds: a hidden corner made in one round is a corner of the next.
 const ROUNDS: usize = 4;
 
@@ -82,9 +85,10 @@ const CLOSE_REACH: f64 = 64.0;
 
 /// Adds the hidden creases of `c`; returns how many lines were added.
 /// Only lines take part: a crease between curved faces is not a line.
-/// First two free line ends whose lines meet ahead of both are extended to
-/// that corner where the `points` run along both extensions: a
-/// solid's edges have no free ends, and a corner left open hides the
+///
+/// First, pairs of free line ends whose lines meet ahead of both are
+/// extended to that corner, where the `points` run along both extensions:
+/// a solid's edges have no free ends, and a corner left open hides the
 /// corner's missing edge (a rounded corner's points leave the lines, so it
 /// stays open).
 pub(crate) fn complete(c: &mut Cleaned, points: &[P3]) -> usize {
@@ -214,14 +218,9 @@ fn face(
         if found.is_some() {
             return None; // two faces: which one is not known
         }
-        let side = sub(
-            &dk,
-            &[
-                d[0] * dot(&dk, &d),
-                d[1] * dot(&dk, &d),
-                d[2] * dot(&dk, &d),
-            ],
-        );
+        // The other line's direction, less its part along this line.
+        let along = dot(&dk, &d);
+        let side = sub(&dk, &d.map(|x| x * along));
         found = Some((n, unit(&side)?));
     }
     found
@@ -354,7 +353,6 @@ fn wireframe_stop(
     owner: &[usize],
     limit: f64,
 ) -> Option<(f64, Stop)> {
-    let step = 0.25;
     let mut s = MIN_LEN;
     while s < limit {
         // The next pass near the wireframe, at its nearest approach.
@@ -371,13 +369,13 @@ fn wireframe_stop(
                 _ if hit.is_some() => break,
                 _ => {}
             }
-            s += step;
+            s += PROBE;
         }
         let (s_hit, curve, _) = hit?;
         if let Some(stop) = stop_at(c, r, curve, &at(&r.origin, &r.dir, s_hit)) {
             return stop.map(|stop| (s_hit, stop));
         }
-        s += step;
+        s += PROBE;
     }
     None
 }
