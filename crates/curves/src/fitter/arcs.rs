@@ -10,7 +10,7 @@
 use nalgebra::Point3;
 
 use super::cleanup::{JunctionOut, Piece};
-use super::geom::{lerp, norm, scale, seg_dist2};
+use super::geom::{cross, lerp, norm, scale, seg_dist2};
 use super::index::{KdIndex, P3, dot, sub};
 use super::optim::eval_ctrl;
 use crate::CircleFrame;
@@ -208,14 +208,6 @@ fn best_arc(p0: &P3, p3: &P3, through: &P3, targets: &[P3], idx: &[u32]) -> Opti
 /// given by dense samples.
 pub(crate) fn sample_rss(samples: &[P3], targets: &[P3], idx: &[u32]) -> f64 {
     curve_distances(samples, targets, idx).map(|d| d * d).sum()
-}
-
-fn cross(a: &P3, b: &P3) -> P3 {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
 }
 
 /// Minimum of a unimodal `f` on `[a, b]` by golden-section search.

@@ -457,7 +457,7 @@ pub(crate) fn ordered(samples: &[P3], targets: &[P3], owned: &[u32]) -> Vec<P3> 
 }
 
 /// A piece's end (`true`: the end at t = 1).
-fn end_of(p: &Piece, e: bool) -> P3 {
+pub(crate) fn end_of(p: &Piece, e: bool) -> P3 {
     match (p, e) {
         (Piece::Line(l), false) => l[0],
         (Piece::Line(l), true) => l[1],

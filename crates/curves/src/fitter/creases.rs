@@ -12,9 +12,10 @@
 
 use std::collections::HashMap;
 
+use super::chains::end_of;
 use super::cleanup::{Cleaned, JunctionOut, Piece, supported};
-use super::geom::{norm, unit};
-use super::index::{KdIndex, P3, dot, sub};
+use super::geom::{add, cross, norm, scale, unit};
+use super::index::{KdIndex, P3, bounds, dot, sub};
 
 /// Least angle between a corner's two lines, and between two faces, for
 /// either to count as distinct (sine).
@@ -36,14 +37,6 @@ const PROBE: f64 = 0.25;
 
 /// Rounds: a hidden corner made in one round is a corner of the next.
 const ROUNDS: usize = 4;
-
-fn cross(a: &P3, b: &P3) -> P3 {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
 
 fn at(o: &P3, d: &P3, s: f64) -> P3 {
     [o[0] + s * d[0], o[1] + s * d[1], o[2] + s * d[2]]
@@ -157,7 +150,7 @@ fn close_corners(c: &mut Cleaned, points: &[P3]) -> usize {
         let (a, b) = (&free[i], &free[j]);
         let m = at(&a.2.origin, &a.2.dir, s);
         let n = at(&b.2.origin, &b.2.dir, u);
-        let corner = [0, 1, 2].map(|k| 0.5 * (m[k] + n[k]));
+        let corner = scale(&add(&m, &n), 0.5);
         if !supported(&tree, &a.2.origin, &corner) || !supported(&tree, &b.2.origin, &corner) {
             continue;
         }
@@ -293,13 +286,8 @@ fn round(c: &mut Cleaned) -> bool {
     // The wireframe, densely sampled, for the rays' stops on it.
     let mut samples = Vec::new();
     let mut owner = Vec::new();
-    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
     for (k, p) in c.curves.iter().enumerate() {
         for s in p.dense() {
-            for a in 0..3 {
-                lo[a] = lo[a].min(s[a]);
-                hi[a] = hi[a].max(s[a]);
-            }
             samples.push(s);
             owner.push(k);
         }
@@ -307,6 +295,7 @@ fn round(c: &mut Cleaned) -> bool {
     if samples.is_empty() {
         return false;
     }
+    let (lo, hi) = bounds(&samples);
     let reach = norm(&sub(&hi, &lo));
     let tree = KdIndex::new(&samples);
     let stops: Vec<Option<(f64, Stop)>> = rays
@@ -328,7 +317,7 @@ fn round(c: &mut Cleaned) -> bool {
                 {
                     let m = at(&r.origin, &r.dir, s);
                     let n = at(&q.origin, &q.dir, u);
-                    let point = [0, 1, 2].map(|a| 0.5 * (m[a] + n[a]));
+                    let point = scale(&add(&m, &n), 0.5);
                     best = Some((s, Stop::Meet { other: k, point }));
                 }
             }
@@ -388,15 +377,11 @@ fn stop_at(c: &Cleaned, r: &Ray, curve: usize, p: &P3) -> Option<Option<Stop>> {
         return Some((j != r.junction).then_some(Stop::Junction { junction: j }));
     }
     let in_junction = |k: usize, e: bool| c.junctions.iter().any(|j| j.ends.contains(&(k, e)));
-    for at_end in [false, true] {
-        let end = match &c.curves[curve] {
-            Piece::Line(l) => l[usize::from(at_end)],
-            Piece::Arc(a) => a[if at_end { 2 } else { 0 }],
-            Piece::Cubic(q) => q[if at_end { 3 } else { 0 }],
-            Piece::Circle(_) => continue,
-        };
-        if near(&end) && !in_junction(curve, at_end) {
-            return Some(Some(Stop::FreeEnd { curve, at_end }));
+    if !matches!(c.curves[curve], Piece::Circle(_)) {
+        for at_end in [false, true] {
+            if near(&end_of(&c.curves[curve], at_end)) && !in_junction(curve, at_end) {
+                return Some(Some(Stop::FreeEnd { curve, at_end }));
+            }
         }
     }
     let Piece::Line(l) = &c.curves[curve] else {
@@ -463,12 +448,7 @@ fn apply(c: &mut Cleaned, rays: &[Ray], stops: &[Option<(f64, Stop)>]) -> bool {
                 if busy_curve[curve] {
                     continue;
                 }
-                let p = match &c.curves[curve] {
-                    Piece::Line(l) => l[usize::from(at_end)],
-                    Piece::Arc(a) => a[if at_end { 2 } else { 0 }],
-                    Piece::Cubic(q) => q[if at_end { 3 } else { 0 }],
-                    Piece::Circle(_) => continue,
-                };
+                let p = end_of(&c.curves[curve], at_end);
                 let k = add_line(c, r, p);
                 c.junctions.push(JunctionOut {
                     position: p,
@@ -537,9 +517,17 @@ mod tests {
             (p(10.0, 100.0, 100.0), p(0.0, 100.0, 100.0)),
         ];
         let curves: Vec<Piece> = segs.iter().map(|&(a, b)| Piece::Line([a, b])).collect();
+        // Free ends (the far ends of the last three) are no junctions.
+        let junctions = join_ends(&curves);
+        Cleaned { curves, junctions }
+    }
+
+    /// A junction wherever two or more of the lines' ends coincide.
+    fn join_ends(curves: &[Piece]) -> Vec<JunctionOut> {
         let mut junctions: Vec<JunctionOut> = Vec::new();
-        for (k, &(a, b)) in segs.iter().enumerate() {
-            for (q, e) in [(a, false), (b, true)] {
+        for (k, p) in curves.iter().enumerate() {
+            let Piece::Line(l) = p else { unreachable!() };
+            for (q, e) in [(l[0], false), (l[1], true)] {
                 match junctions
                     .iter_mut()
                     .find(|j| norm(&sub(&j.position, &q)) < 1e-9)
@@ -552,9 +540,8 @@ mod tests {
                 }
             }
         }
-        // Free ends (the far ends of the last three) are no junctions.
         junctions.retain(|j| j.ends.len() > 1);
-        Cleaned { curves, junctions }
+        junctions
     }
 
     fn has_line(c: &Cleaned, a: P3, b: P3, tol: f64) -> bool {
@@ -605,26 +592,8 @@ mod tests {
             curves.push(Piece::Line([[a[0], a[1], 20.0], [b[0], b[1], 20.0]]));
             curves.push(Piece::Line([a, [a[0], a[1], 20.0]]));
         }
-        let mut junctions: Vec<JunctionOut> = Vec::new();
-        for (k, p) in curves.iter().enumerate() {
-            let Piece::Line(l) = p else { unreachable!() };
-            for (q, e) in [(l[0], false), (l[1], true)] {
-                match junctions
-                    .iter_mut()
-                    .find(|j| norm(&sub(&j.position, &q)) < 1e-9)
-                {
-                    Some(j) => j.ends.push((k, e)),
-                    None => junctions.push(JunctionOut {
-                        position: q,
-                        ends: vec![(k, e)],
-                    }),
-                }
-            }
-        }
-        let mut boxed = Cleaned {
-            curves: curves.clone(),
-            junctions: junctions.clone(),
-        };
+        let junctions = join_ends(&curves);
+        let mut boxed = Cleaned { curves, junctions };
         assert_eq!(complete(&mut boxed, &[]), 0);
         // A flat rectangle: corners of two lines, but every face is the
         // rectangle's own plane.

@@ -68,6 +68,15 @@ pub(crate) fn add(a: &P3, b: &P3) -> P3 {
     [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
 }
 
+/// The cross product `a x b`.
+pub(crate) fn cross(a: &P3, b: &P3) -> P3 {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
 pub(crate) fn scale(a: &P3, s: f64) -> P3 {
     [a[0] * s, a[1] * s, a[2] * s]
 }
