@@ -59,6 +59,35 @@ impl Cleaned {
         }
     }
 
+    /// The curves that are there, renumbered, and the junctions that still
+    /// join two or more of their ends.
+    pub(crate) fn compact(pieces: Vec<Option<Piece>>, junctions: Vec<Option<JunctionOut>>) -> Self {
+        let mut index = vec![usize::MAX; pieces.len()];
+        let mut curves = Vec::new();
+        for (i, c) in pieces.into_iter().enumerate() {
+            let Some(c) = c else { continue };
+            index[i] = curves.len();
+            curves.push(c);
+        }
+        let junctions = junctions
+            .into_iter()
+            .flatten()
+            .filter_map(|j| {
+                let ends: Vec<(usize, bool)> = j
+                    .ends
+                    .iter()
+                    .filter(|e| index[e.0] != usize::MAX)
+                    .map(|&(c, e)| (index[c], e))
+                    .collect();
+                (ends.len() >= 2).then_some(JunctionOut {
+                    position: j.position,
+                    ends,
+                })
+            })
+            .collect();
+        Self { curves, junctions }
+    }
+
     /// Connected groups of curves in which every junction joins exactly two
     /// ends and no end is free: loops such as a circle made of cubics, and
     /// full circles.
@@ -1289,30 +1318,7 @@ impl Graph {
             arcs::extend_free_arcs(&mut pieces, &junctions, &mut owned, targets);
             arcs::merge_arcs(&mut pieces, &mut junctions, &mut owned, targets, tol, reach);
         }
-        let mut index = vec![usize::MAX; pieces.len()];
-        let mut curves = Vec::new();
-        for (i, c) in pieces.into_iter().enumerate() {
-            let Some(c) = c else { continue };
-            index[i] = curves.len();
-            curves.push(c);
-        }
-        let junctions = junctions
-            .into_iter()
-            .flatten()
-            .filter_map(|j| {
-                let ends: Vec<(usize, bool)> = j
-                    .ends
-                    .iter()
-                    .filter(|e| index[e.0] != usize::MAX)
-                    .map(|&(c, e)| (index[c], e))
-                    .collect();
-                (ends.len() >= 2).then_some(JunctionOut {
-                    position: j.position,
-                    ends,
-                })
-            })
-            .collect();
-        Cleaned { curves, junctions }
+        Cleaned::compact(pieces, junctions)
     }
 }
 

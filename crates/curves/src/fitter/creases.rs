@@ -76,6 +76,15 @@ fn outgoing(l: &[P3; 2], at_end: bool) -> P3 {
 /// Farthest a free line end is extended to close a corner (spacings).
 const CLOSE_REACH: f64 = 64.0;
 
+/// Longest spur dropped before corners close (spacings).
+const SPUR: f64 = 8.0;
+
+/// Tube (spacings) around a new edge within which a curve other than a line
+/// runs along it, and the share of the curve that must: such a curve is the
+/// edge's own points fitted as a wavy cubic or arc, and the edge replaces it.
+const ALONG: f64 = 2.0 * MEET;
+const ALONG_SHARE: f64 = 0.8;
+
 /// Adds the hidden creases of `c`; returns how many lines were added.
 /// Only lines take part: a crease between curved faces is not a line.
 ///
@@ -85,14 +94,65 @@ const CLOSE_REACH: f64 = 64.0;
 /// corner's missing edge (a rounded corner's points leave the lines, so it
 /// stays open).
 pub(crate) fn complete(c: &mut Cleaned, points: &[P3]) -> usize {
+    drop_spurs(c);
     close_corners(c, points);
-    let before = c.curves.len();
+    let mut added = 0;
     for _ in 0..ROUNDS {
-        if !round(c) {
-            break;
+        match round(c) {
+            0 => break,
+            n => added += n,
         }
     }
-    c.curves.len() - before
+    added
+}
+
+fn length(p: &Piece) -> f64 {
+    p.dense().windows(2).map(|w| norm(&sub(&w[1], &w[0]))).sum()
+}
+
+/// Removes the curves marked `dead`, and their ends from the junctions.
+fn remove(c: &mut Cleaned, dead: &[bool]) {
+    let pieces = std::mem::take(&mut c.curves)
+        .into_iter()
+        .zip(dead)
+        .map(|(p, &d)| (!d).then_some(p))
+        .collect();
+    let junctions = std::mem::take(&mut c.junctions)
+        .into_iter()
+        .map(Some)
+        .collect();
+    *c = Cleaned::compact(pieces, junctions);
+}
+
+/// Drops each curve other than a line, shorter than [`SPUR`], that hangs
+/// with one free end from a junction of only itself and a line; returns how
+/// many. Where a line's points bend into a corner the fitter can end the
+/// line with such a hook, and the hook keeps the corner from closing.
+fn drop_spurs(c: &mut Cleaned) -> usize {
+    let joined: std::collections::HashSet<(usize, bool)> = c
+        .junctions
+        .iter()
+        .flat_map(|j| j.ends.iter().copied())
+        .collect();
+    let mut dead = vec![false; c.curves.len()];
+    for j in &c.junctions {
+        let [a, b] = j.ends[..] else { continue };
+        for ((k, e), (other, _)) in [(a, b), (b, a)] {
+            let spur = &c.curves[k];
+            if !matches!(spur, Piece::Line(_))
+                && line(c, other).is_some()
+                && !joined.contains(&(k, !e))
+                && length(spur) < SPUR
+            {
+                dead[k] = true;
+            }
+        }
+    }
+    let n = dead.iter().filter(|&&d| d).count();
+    if n > 0 {
+        remove(c, &dead);
+    }
+    n
 }
 
 /// Extends pairs of free line ends to the corner where their lines meet
@@ -269,8 +329,8 @@ fn approach(r: &Ray, q: &Ray) -> Option<(f64, f64, f64)> {
 }
 
 /// One round: every corner's ray, where each stops, and the new lines.
-/// Returns whether anything was added.
-fn round(c: &mut Cleaned) -> bool {
+/// Returns how many lines were added.
+fn round(c: &mut Cleaned) -> usize {
     let mut at_junction = HashMap::new();
     for (j, jn) in c.junctions.iter().enumerate() {
         for &(k, e) in &jn.ends {
@@ -281,28 +341,28 @@ fn round(c: &mut Cleaned) -> bool {
         .filter_map(|j| ray_of(c, &at_junction, j))
         .collect();
     if rays.is_empty() {
-        return false;
+        return 0;
     }
     // The wireframe, densely sampled, for the rays' stops on it.
     let mut samples = Vec::new();
     let mut owner = Vec::new();
-    for (k, p) in c.curves.iter().enumerate() {
-        for s in p.dense() {
-            samples.push(s);
-            owner.push(k);
-        }
+    let dense: Vec<Vec<P3>> = c.curves.iter().map(Piece::dense).collect();
+    for (k, d) in dense.iter().enumerate() {
+        samples.extend_from_slice(d);
+        owner.extend(std::iter::repeat_n(k, d.len()));
     }
     if samples.is_empty() {
-        return false;
+        return 0;
     }
     let (lo, hi) = bounds(&samples);
     let reach = norm(&sub(&hi, &lo));
     let tree = KdIndex::new(&samples);
-    let stops: Vec<Option<(f64, Stop)>> = rays
+    let stops: Vec<Option<(f64, Stop, Vec<usize>)>> = rays
         .iter()
         .enumerate()
         .map(|(i, r)| {
             let own: Vec<usize> = c.junctions[r.junction].ends.iter().map(|e| e.0).collect();
+            let along = runs_along(c, &dense, r, &own, reach);
             let mut best: Option<(f64, Stop)> = None;
             for (k, q) in rays.iter().enumerate() {
                 if k == i {
@@ -322,13 +382,43 @@ fn round(c: &mut Cleaned) -> bool {
                 }
             }
             let limit = best.map_or(reach, |b| b.0);
-            if let Some((s, stop)) = wireframe_stop(c, r, &own, &tree, &owner, limit) {
+            let ignore: Vec<usize> = own.iter().chain(&along).copied().collect();
+            if let Some((s, stop)) = wireframe_stop(c, r, &ignore, &tree, &owner, limit) {
                 best = Some((s, stop));
             }
-            best
+            best.map(|(s, stop)| {
+                // Only what runs along the new edge itself goes.
+                let gone = along
+                    .into_iter()
+                    .filter(|&k| share_along(&dense[k], r, s) >= ALONG_SHARE)
+                    .collect();
+                (s, stop, gone)
+            })
         })
         .collect();
     apply(c, &rays, &stops)
+}
+
+/// The share of `samples` within [`ALONG`] of ray `r` up to `s`.
+fn share_along(samples: &[P3], r: &Ray, s: f64) -> f64 {
+    let near = samples
+        .iter()
+        .filter(|p| {
+            let w = sub(p, &r.origin);
+            let t = dot(&w, &r.dir);
+            t > 0.0 && t < s + ALONG && norm(&sub(&w, &scale(&r.dir, t))) < ALONG
+        })
+        .count();
+    near as f64 / samples.len().max(1) as f64
+}
+
+/// The curves other than lines (and not of `own`) that run along ray `r`
+/// for [`ALONG_SHARE`] of their length.
+fn runs_along(c: &Cleaned, dense: &[Vec<P3>], r: &Ray, own: &[usize], reach: f64) -> Vec<usize> {
+    (0..c.curves.len())
+        .filter(|k| !own.contains(k) && !matches!(c.curves[*k], Piece::Line(_)))
+        .filter(|&k| share_along(&dense[k], r, reach) >= ALONG_SHARE)
+        .collect()
 }
 
 /// Where ray `r` first comes within [`MEET`] of a curve other than its own
@@ -404,8 +494,9 @@ fn stop_at(c: &Cleaned, r: &Ray, curve: usize, p: &P3) -> Option<Option<Stop>> {
 /// hidden corner; a ray that stops on the wireframe joins it there. A curve
 /// or junction that one stop has changed is left to the next round for the
 /// others (so two rays that run into each other's corners add one line).
-fn apply(c: &mut Cleaned, rays: &[Ray], stops: &[Option<(f64, Stop)>]) -> bool {
-    let mut changed = false;
+fn apply(c: &mut Cleaned, rays: &[Ray], stops: &[Option<(f64, Stop, Vec<usize>)>]) -> usize {
+    let mut added = 0;
+    let mut dead = vec![false; c.curves.len()];
     let mut busy_curve = vec![false; c.curves.len()];
     let mut busy = vec![false; c.junctions.len()];
     let add_line = |c: &mut Cleaned, r: &Ray, end: P3| -> usize {
@@ -415,7 +506,9 @@ fn apply(c: &mut Cleaned, rays: &[Ray], stops: &[Option<(f64, Stop)>]) -> bool {
         k
     };
     for (i, stop) in stops.iter().enumerate() {
-        let Some((_, stop)) = *stop else { continue };
+        let Some((_, stop, ref gone)) = *stop else {
+            continue;
+        };
         let r = &rays[i];
         if busy[r.junction] {
             continue;
@@ -423,7 +516,7 @@ fn apply(c: &mut Cleaned, rays: &[Ray], stops: &[Option<(f64, Stop)>]) -> bool {
         match stop {
             Stop::Meet { other, point } => {
                 let mutual =
-                    matches!(stops[other], Some((_, Stop::Meet { other: o, .. })) if o == i);
+                    matches!(stops[other], Some((_, Stop::Meet { other: o, .. }, _)) if o == i);
                 if !mutual || busy[rays[other].junction] {
                     continue;
                 }
@@ -434,6 +527,9 @@ fn apply(c: &mut Cleaned, rays: &[Ray], stops: &[Option<(f64, Stop)>]) -> bool {
                     ends: vec![(a, true), (b, true)],
                 });
                 busy[rays[other].junction] = true;
+                if let Some((_, _, g)) = &stops[other] {
+                    bury(g, &mut dead, &mut busy_curve);
+                }
             }
             Stop::Junction { junction } => {
                 if busy[junction] {
@@ -483,12 +579,28 @@ fn apply(c: &mut Cleaned, rays: &[Ray], stops: &[Option<(f64, Stop)>]) -> bool {
                 busy_curve[curve] = true;
             }
         }
+        bury(gone, &mut dead, &mut busy_curve);
         busy[r.junction] = true;
         busy.resize(c.junctions.len(), true);
         busy_curve.resize(c.curves.len(), true);
-        changed = true;
+        added += 1 + usize::from(matches!(stop, Stop::Meet { .. }));
     }
-    changed
+    if dead.contains(&true) {
+        dead.resize(c.curves.len(), false);
+        remove(c, &dead);
+    }
+    added
+}
+
+/// Marks the curves a new edge replaces as dead, unless a stop already
+/// changed them.
+fn bury(gone: &[usize], dead: &mut [bool], busy_curve: &mut [bool]) {
+    for &k in gone {
+        if !busy_curve[k] {
+            dead[k] = true;
+            busy_curve[k] = true;
+        }
+    }
 }
 
 #[cfg(test)]
@@ -652,5 +764,84 @@ mod tests {
             junctions: Vec::new(),
         };
         assert_eq!(close_corners(&mut far, &pts), 0);
+    }
+
+    #[test]
+    fn a_wavy_cubic_along_a_crease_gives_way_to_it() {
+        // The points of the vertical crease's upper part, fitted as a cubic
+        // that wanders two spacings off it, and a cubic fifteen spacings
+        // away that is an edge of its own.
+        let mut c = plates();
+        let along = [
+            [10.0, 10.0, 80.0],
+            [12.0, 9.0, 67.0],
+            [8.0, 11.0, 53.0],
+            [10.0, 10.0, 40.0],
+        ];
+        let apart = along.map(|p| [p[0], p[1] + 15.0, p[2]]);
+        c.curves.push(Piece::Cubic(along));
+        c.curves.push(Piece::Cubic(apart));
+        assert_eq!(complete(&mut c, &[]), 3);
+        assert!(has_line(&c, [10.0, 10.0, 100.0], [10.0, 10.0, 10.0], 1e-6));
+        let cubics: Vec<&Piece> = c
+            .curves
+            .iter()
+            .filter(|p| matches!(p, Piece::Cubic(_)))
+            .collect();
+        assert_eq!(cubics, [&Piece::Cubic(apart)]);
+        assert!(c.junctions.iter().all(|j| j.ends.len() == 3));
+    }
+
+    #[test]
+    fn a_short_hook_at_a_line_end_goes_and_the_corner_closes() {
+        // Two lines stopping short of their corner at the origin; the
+        // second ends in a hook bending into the corner, 5 spacings long,
+        // the first in a curve too long to be a hook.
+        let hook = Piece::Arc([[0.0, 10.0, 0.0], [0.5, 7.5, 0.0], [2.0, 6.0, 0.0]]);
+        let tail = Piece::Cubic([
+            [30.0, 0.0, 0.0],
+            [25.0, 3.0, 0.0],
+            [20.0, 6.0, 0.0],
+            [15.0, 9.0, 0.0],
+        ]);
+        let lines = [
+            Piece::Line([[100.0, 0.0, 0.0], [30.0, 0.0, 0.0]]),
+            Piece::Line([[0.0, 100.0, 0.0], [0.0, 10.0, 0.0]]),
+        ];
+        let mut pts: Vec<P3> = (0..=100).map(|i| [f64::from(i), 0.0, 0.0]).collect();
+        pts.extend((0..=100).map(|i| [0.0, f64::from(i), 0.0]));
+        let mut c = Cleaned {
+            curves: vec![lines[0], lines[1], hook, tail],
+            junctions: vec![
+                JunctionOut {
+                    position: [0.0, 10.0, 0.0],
+                    ends: vec![(1, true), (2, false)],
+                },
+                JunctionOut {
+                    position: [30.0, 0.0, 0.0],
+                    ends: vec![(0, true), (3, false)],
+                },
+            ],
+        };
+        assert_eq!(drop_spurs(&mut c.clone()), 1);
+        // With the tail in place the first line's end is not free.
+        complete(&mut c, &pts);
+        assert_eq!(c.curves.len(), 3);
+        assert_eq!(c.curves[2], tail);
+        assert_eq!(c.curves[1], lines[1]);
+        // Without it, the corner closes.
+        let mut c = Cleaned {
+            curves: vec![lines[0], lines[1], hook],
+            junctions: vec![JunctionOut {
+                position: [0.0, 10.0, 0.0],
+                ends: vec![(1, true), (2, false)],
+            }],
+        };
+        complete(&mut c, &pts);
+        assert_eq!(c.curves.len(), 2);
+        assert!(has_line(&c, [100.0, 0.0, 0.0], [0.0, 0.0, 0.0], 1e-9));
+        assert!(has_line(&c, [0.0, 100.0, 0.0], [0.0, 0.0, 0.0], 1e-9));
+        assert_eq!(c.junctions.len(), 1);
+        assert_eq!(c.junctions[0].ends, vec![(0, true), (1, true)]);
     }
 }
