@@ -396,16 +396,19 @@ fn sub_cubic(c: &[P3; 4], t0: f64, t1: f64) -> [P3; 4] {
 
 /// The parameter ranges of `c` to keep when it strays from the points: each
 /// run of its dense samples farther than [`EXCURSION_NEAR`] from every
-/// target that reaches farther than [`EXCURSION_FAR`] is cut out. `None`
-/// when nothing is cut.
-fn excursion_cuts(c: &[P3; 4], tree: &KdIndex) -> Option<Vec<(f64, f64)>> {
+/// target that reaches farther than [`EXCURSION_FAR`] is cut out, and so is
+/// such a run at an end that is `free` (nothing holds a free end where the
+/// refinement left it). `None` when nothing is cut.
+fn excursion_cuts(c: &[P3; 4], tree: &KdIndex, free: [bool; 2]) -> Option<Vec<(f64, f64)>> {
     let s = dense(c);
     let n = s.len();
     let d: Vec<f64> = s
         .iter()
         .map(|p| tree.nearest(p).map_or(f64::INFINITY, |(_, d2)| d2.sqrt()))
         .collect();
-    if d.iter().all(|&x| x <= EXCURSION_FAR) {
+    let loose = |at: usize| d[at] > EXCURSION_NEAR;
+    let loose_end = (free[0] && loose(0)) || (free[1] && loose(n - 1));
+    if d.iter().all(|&x| x <= EXCURSION_FAR) && !loose_end {
         return None;
     }
     let t = |k: usize| k as f64 / (n - 1).max(1) as f64;
@@ -421,7 +424,8 @@ fn excursion_cuts(c: &[P3; 4], tree: &KdIndex) -> Option<Vec<(f64, f64)>> {
         while k < n && d[k] > EXCURSION_NEAR {
             k += 1;
         }
-        if d[a..k].iter().any(|&x| x > EXCURSION_FAR) {
+        let at_free_end = (a == 0 && free[0]) || (k == n && free[1]);
+        if at_free_end || d[a..k].iter().any(|&x| x > EXCURSION_FAR) {
             // Samples start..a are kept: from the last supported one before
             // the run to the first after it.
             if a > start {
@@ -1052,6 +1056,63 @@ impl Graph {
         }
     }
 
+    /// A curve whose points follow a straight run, but whose free end bends
+    /// off the run's line (more than [`MEET_OFF`]), becomes straight: the
+    /// free end moves onto the line where the run's points end, and its
+    /// ends in junctions, which must lie on the line, stay; where the line
+    /// explains the curve's points about as well (mean distance at most
+    /// `tol` more). Nothing holds a
+    /// free end, and the refinement can leave it hooked off its edge; the
+    /// hook then keeps the piece from being a line and from merging with
+    /// the rest of its edge.
+    fn straighten_free_ends(&mut self, targets: &[P3], owned: &[Vec<u32>], tol: f64) {
+        for i in 0..self.curves.len() {
+            let Some(c) = self.curves[i] else { continue };
+            let free = self.at[i].map(|j| j.is_none());
+            if free == [false, false] {
+                continue;
+            }
+            let Some((o, d)) = straight_run(&c, targets, &owned[i]) else {
+                continue;
+            };
+            let off = |p: &P3| off_line2(p, &o, &d) > MEET_OFF * MEET_OFF;
+            let ends = [c[0], c[3]];
+            if (0..2).any(|e| !free[e] && off(&ends[e]))
+                || !(0..2).any(|e| free[e] && off(&ends[e]))
+            {
+                continue;
+            }
+            let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+            for &k in &owned[i] {
+                let p = &targets[k as usize];
+                if off_line2(p, &o, &d) <= 1.0 {
+                    let t = dot(&sub(p, &o), &d);
+                    lo = lo.min(t);
+                    hi = hi.max(t);
+                }
+            }
+            let t = |p: &P3| dot(&sub(p, &o), &d);
+            // Along the run, the start's side is lo when the start comes first.
+            let forward = t(&ends[0]) <= t(&ends[1]);
+            let mut l = ends;
+            for e in 0..2 {
+                if free[e] {
+                    let at = if (e == 0) == forward { lo } else { hi };
+                    l[e] = add(&o, &scale(&d, at));
+                }
+            }
+            // The line must explain the points about as well (a flat arc's
+            // points follow a line too).
+            let line = straight_cubic(&l);
+            let (was, now) = (KdIndex::new(&dense(&c)), KdIndex::new(&dense(&line)));
+            if mean_distance(targets, &owned[i], &now)
+                <= mean_distance(targets, &owned[i], &was) + tol
+            {
+                self.curves[i] = Some(line);
+            }
+        }
+    }
+
     /// Cubics bent round a corner become two straight cubics meeting there
     /// in a new junction (see [`split_bent_cubic`]); their points go to the
     /// nearer one.
@@ -1096,7 +1157,8 @@ impl Graph {
     fn cut_excursions(&mut self, tree: &KdIndex, min_len: f64) {
         for i in 0..self.curves.len() {
             let Some(c) = self.curves[i] else { continue };
-            let Some(keep) = excursion_cuts(&c, tree) else {
+            let free = self.at[i].map(|j| j.is_none());
+            let Some(keep) = excursion_cuts(&c, tree, free) else {
                 continue;
             };
             let parts: Vec<(f64, f64, [P3; 4])> = keep
@@ -1283,9 +1345,10 @@ impl Graph {
         } else {
             vec![Vec::new(); self.curves.len()]
         };
-        if line_tol.is_some() {
+        if let Some(tol) = line_tol {
             self.split_bent(targets, &mut owned, reach);
             self.place_line_corners(targets, &owned, reach);
+            self.straighten_free_ends(targets, &owned, tol);
         }
         let mut pieces: Vec<Option<Piece>> = self
             .curves
@@ -2007,7 +2070,7 @@ mod tests {
     fn a_curve_is_cut_where_it_strays_from_the_points() {
         let (pts, c) = bowed();
         let tree = KdIndex::new(&pts);
-        let keep = excursion_cuts(&c, &tree).expect("the bow is cut");
+        let keep = excursion_cuts(&c, &tree, [false; 2]).expect("the bow is cut");
         assert_eq!(keep.len(), 2, "{keep:?}");
         assert_eq!(keep[0].0, 0.0);
         assert_eq!(keep[1].1, 1.0);
@@ -2029,7 +2092,74 @@ mod tests {
         assert!(far > 20.0, "{far}");
         // A bow of 5 spacings (under EXCURSION_FAR) stays whole.
         let low = [c[0], [33.0, 6.6, 0.0], [66.0, 6.6, 0.0], c[3]];
-        assert_eq!(excursion_cuts(&low, &tree), None);
+        assert_eq!(excursion_cuts(&low, &tree, [false; 2]), None);
+    }
+
+    #[test]
+    fn a_free_end_that_hooks_off_the_points_is_cut_back() {
+        // Points along x from 0 to 60; the curve follows them and hooks 6
+        // spacings off at its end (under EXCURSION_FAR).
+        let pts: Vec<P3> = (0..=120).map(|i| [0.5 * i as f64, 0.0, 0.0]).collect();
+        let tree = KdIndex::new(&pts);
+        let c = [
+            [0.0, 0.0, 0.0],
+            [30.0, 0.0, 0.0],
+            [58.0, 0.0, 0.0],
+            [60.0, 6.0, 0.0],
+        ];
+        assert_eq!(excursion_cuts(&c, &tree, [true, false]), None);
+        let keep = excursion_cuts(&c, &tree, [false, true]).expect("the hook is cut");
+        assert_eq!(keep.len(), 1);
+        assert_eq!(keep[0].0, 0.0);
+        assert!(keep[0].1 < 1.0);
+        let end = sub_cubic(&c, keep[0].0, keep[0].1)[3];
+        assert!(end[1] <= EXCURSION_NEAR + 0.6, "{end:?}");
+    }
+
+    #[test]
+    fn a_hooked_free_end_of_a_straight_run_is_straightened() {
+        // A line's points from x = 0 to 60; the curve's free end bends 2.5
+        // spacings off them (not enough to cut), its start is held by a
+        // junction with a second curve.
+        let mut pts: Vec<P3> = (0..=120).map(|i| [0.5 * i as f64, 0.0, 0.0]).collect();
+        pts.extend((1..=60).map(|i| [0.0, 0.5 * i as f64, 0.0]));
+        let hooked = [
+            [0.0, 0.0, 0.0],
+            [25.0, 0.0, 0.0],
+            [50.0, 0.0, 0.0],
+            [58.0, 2.5, 0.0],
+        ];
+        let other = straight([0.0, 0.0, 0.0], [0.0, 30.0, 0.0]);
+        let mut g = Graph::build(vec![hooked, other], 4.0, 4.0);
+        let owned = g.assign(&pts, 3.0);
+        g.straighten_free_ends(&pts, &owned, 0.05);
+        let c = g.curves[0].unwrap();
+        assert_eq!(c[0], [0.0, 0.0, 0.0]);
+        assert!(
+            (c[3][0] - 58.0).abs() < 2.5 && c[3][1].abs() < 1e-9,
+            "{c:?}"
+        );
+        assert_eq!(g.curves[1], Some(other));
+        // A flat arc's points follow a line too, but the line explains them
+        // worse: the arc stays.
+        let arc: Vec<P3> = (0..=120)
+            .map(|i| {
+                let x = 0.5 * i as f64;
+                [x, 1.5 * (1.0 - ((x - 30.0) / 30.0).powi(2)), 0.0]
+            })
+            .collect();
+        let bent = [
+            [0.0, 0.0, 0.0],
+            [20.0, 2.0, 0.0],
+            [40.0, 2.0, 0.0],
+            [62.0, -2.0, 0.0],
+        ];
+        let mut g = Graph::build(vec![bent, other], 4.0, 4.0);
+        let mut both = arc.clone();
+        both.extend_from_slice(&pts[121..]);
+        let owned = g.assign(&both, 3.0);
+        g.straighten_free_ends(&both, &owned, 0.05);
+        assert_eq!(g.curves[0], Some(bent));
     }
 
     #[test]
