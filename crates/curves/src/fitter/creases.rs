@@ -8,7 +8,8 @@
 //! lines' own face, and each of those faces is the plane of one of the lines
 //! and the line its far end turns into. The missing edge runs from the corner
 //! into both faces until it meets another such edge (at a hidden corner) or
-//! the wireframe.
+//! the wireframe. Where the field does have some points on such an edge,
+//! the fitter may have made a wavy cubic of them: the new edge replaces it.
 
 use std::collections::HashMap;
 
@@ -88,11 +89,13 @@ const ALONG_SHARE: f64 = 0.8;
 /// Adds the hidden creases of `c`; returns how many lines were added.
 /// Only lines take part: a crease between curved faces is not a line.
 ///
-/// First, pairs of free line ends whose lines meet ahead of both are
-/// extended to that corner, where the `points` run along both extensions:
-/// a solid's edges have no free ends, and a corner left open hides the
-/// corner's missing edge (a rounded corner's points leave the lines, so it
-/// stays open).
+/// First, short hooks hanging from line ends go (see [`drop_spurs`]), and
+/// pairs of free line ends whose lines meet ahead of both are extended to
+/// that corner, where the `points` run along both extensions: a solid's
+/// edges have no free ends, and a corner left open hides the corner's
+/// missing edge (a rounded corner's points leave the lines, so it stays
+/// open). A new edge replaces the curves other than lines that run along
+/// it (its own points fitted as a wavy cubic).
 pub(crate) fn complete(c: &mut Cleaned, points: &[P3]) -> usize {
     drop_spurs(c);
     close_corners(c, points);
