@@ -480,6 +480,10 @@ fn stop_at(c: &Cleaned, r: &Ray, curve: usize, p: &P3) -> Option<Option<Stop>> {
     let Piece::Line(l) = &c.curves[curve] else {
         return None;
     };
+    if !in_junction(curve, false) && !in_junction(curve, true) {
+        // A line joined to nothing is no edge of the solid's graph to end on.
+        return None;
+    }
     let d = sub(&l[1], &l[0]);
     let len = norm(&d);
     let t = if len > 0.0 {
@@ -846,5 +850,19 @@ mod tests {
         assert!(has_line(&c, [0.0, 100.0, 0.0], [0.0, 0.0, 0.0], 1e-9));
         assert_eq!(c.junctions.len(), 1);
         assert_eq!(c.junctions[0].ends, vec![(0, true), (1, true)]);
+    }
+
+    #[test]
+    fn a_line_joined_to_nothing_does_not_stop_a_crease() {
+        // Junk among floaters: a line with two free ends across the vertical
+        // crease's path, at half height. The crease runs past it to the
+        // hidden corner, and the line is not split.
+        let mut c = plates();
+        let junk = Piece::Line([[5.0, 5.0, 55.0], [15.0, 15.0, 45.0]]);
+        c.curves.push(junk);
+        assert_eq!(complete(&mut c, &[]), 3);
+        assert!(has_line(&c, [10.0, 10.0, 100.0], [10.0, 10.0, 10.0], 1e-6));
+        assert_eq!(c.curves.iter().filter(|&&p| p == junk).count(), 1);
+        assert_eq!(c.curves.len(), 13);
     }
 }
