@@ -391,15 +391,50 @@ fn round(c: &mut Cleaned) -> usize {
             }
             best.map(|(s, stop)| {
                 // Only what runs along the new edge itself goes.
-                let gone = along
+                let mut gone: Vec<usize> = along
                     .into_iter()
                     .filter(|&k| share_along(&dense[k], r, s) >= ALONG_SHARE)
                     .collect();
-                (s, stop, gone)
+                match stand_in(c, r, stop, s) {
+                    Some((s, stop, k)) => {
+                        gone.push(k);
+                        (s, stop, gone)
+                    }
+                    None => (s, stop, gone),
+                }
             })
         })
         .collect();
     apply(c, &rays, &stops)
+}
+
+/// Where a ray that stops at the free end of a curve other than a line goes
+/// on to, when that curve's other end is a junction ahead on the ray: the
+/// curve joins the two ends the new edge joins, so it stands in for it (the
+/// edge's few points and some junk beside them fitted as a bulging cubic),
+/// and the edge replaces it, running on to the junction. Returns the new
+/// stop, its distance along the ray and the curve.
+fn stand_in(c: &Cleaned, r: &Ray, stop: Stop, s: f64) -> Option<(f64, Stop, usize)> {
+    let Stop::FreeEnd { curve, at_end } = stop else {
+        return None;
+    };
+    if matches!(c.curves[curve], Piece::Line(_) | Piece::Circle(_)) {
+        return None;
+    }
+    let j = c
+        .junctions
+        .iter()
+        .position(|j| j.ends.contains(&(curve, !at_end)))?;
+    if j == r.junction {
+        return None;
+    }
+    let w = sub(&c.junctions[j].position, &r.origin);
+    let t = dot(&w, &r.dir);
+    (t > s && norm(&sub(&w, &scale(&r.dir, t))) < MEET).then_some((
+        t,
+        Stop::Junction { junction: j },
+        curve,
+    ))
 }
 
 /// The share of `samples` within [`ALONG`] of ray `r` up to `s`.
@@ -771,6 +806,43 @@ mod tests {
             junctions: Vec::new(),
         };
         assert_eq!(close_corners(&mut far, &pts), 0);
+    }
+
+    #[test]
+    fn a_bulging_cubic_standing_in_for_a_crease_gives_way_to_it() {
+        // The vertical crease's top part, fitted to a streak of junk as a
+        // cubic that bulges 14 spacings off it, hangs from the top corner
+        // with its lower end free: the crease from below runs past that end
+        // to the corner, and the cubic goes.
+        let mut c = plates();
+        let top = [10.0, 10.0, 100.0];
+        let bulge = [
+            top,
+            [24.0, 10.0, 92.0],
+            [24.0, 10.0, 83.0],
+            [10.0, 10.0, 75.0],
+        ];
+        c.curves.push(Piece::Cubic(bulge));
+        let k = c.curves.len() - 1;
+        let j = c
+            .junctions
+            .iter()
+            .position(|j| norm(&sub(&j.position, &top)) < 1e-9)
+            .unwrap();
+        c.junctions[j].ends.push((k, false));
+        complete(&mut c, &[]);
+        assert!(
+            has_line(&c, [10.0, 10.0, 10.0], top, 1e-6),
+            "{:?}",
+            c.curves
+        );
+        assert!(!c.curves.iter().any(|p| matches!(p, Piece::Cubic(_))));
+        let at_top = c
+            .junctions
+            .iter()
+            .find(|j| norm(&sub(&j.position, &top)) < 1e-9)
+            .unwrap();
+        assert_eq!(at_top.ends.len(), 3);
     }
 
     #[test]
