@@ -9,7 +9,9 @@
 //! and the line its far end turns into. The missing edge runs from the corner
 //! into both faces until it meets another such edge (at a hidden corner) or
 //! the wireframe. Where the field does have some points on such an edge,
-//! the fitter may have made a wavy cubic of them: the new edge replaces it.
+//! the fitter may have made a wavy cubic of them, or a cubic bulging into
+//! junk beside them that hangs from the edge's far corner: the new edge
+//! replaces either.
 
 use std::collections::HashMap;
 
