@@ -397,13 +397,14 @@ fn round(c: &mut Cleaned) -> usize {
                     .into_iter()
                     .filter(|&k| share_along(&dense[k], r, s) >= ALONG_SHARE)
                     .collect();
-                match stand_in(c, r, stop, s) {
-                    Some((s, stop, k)) => {
+                let (s, stop) = match stand_in(c, &at_junction, r, stop, s) {
+                    Some((t, on, k)) => {
                         gone.push(k);
-                        (s, stop, gone)
+                        (t, on)
                     }
-                    None => (s, stop, gone),
-                }
+                    None => (s, stop),
+                };
+                (s, stop, gone)
             })
         })
         .collect();
@@ -416,17 +417,20 @@ fn round(c: &mut Cleaned) -> usize {
 /// edge's few points and some junk beside them fitted as a bulging cubic),
 /// and the edge replaces it, running on to the junction. Returns the new
 /// stop, its distance along the ray and the curve.
-fn stand_in(c: &Cleaned, r: &Ray, stop: Stop, s: f64) -> Option<(f64, Stop, usize)> {
+fn stand_in(
+    c: &Cleaned,
+    at_junction: &HashMap<(usize, bool), usize>,
+    r: &Ray,
+    stop: Stop,
+    s: f64,
+) -> Option<(f64, Stop, usize)> {
     let Stop::FreeEnd { curve, at_end } = stop else {
         return None;
     };
     if matches!(c.curves[curve], Piece::Line(_) | Piece::Circle(_)) {
         return None;
     }
-    let j = c
-        .junctions
-        .iter()
-        .position(|j| j.ends.contains(&(curve, !at_end)))?;
+    let j = *at_junction.get(&(curve, !at_end))?;
     if j == r.junction {
         return None;
     }
