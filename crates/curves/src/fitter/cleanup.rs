@@ -1407,11 +1407,26 @@ fn choose_piece(
         // The chord also has to stay near the cubic (a guard for
         // curves with little data).
         let far = 4.0 * tol.max(0.5);
+        let cubic = || mean_distance(targets, owned, &cs);
+        // Or the points follow a line and both ends lie on it: a junction a
+        // spacing off that line (noisy points) tilts the chord, and the cubic
+        // then fits a little better by hooking round the corner.
+        let on_fitted_line = || {
+            let pts: Vec<P3> = owned.iter().map(|&i| targets[i as usize]).collect();
+            line_fit(&pts).is_some_and(|f| {
+                let off = |p: &P3| off_line2(p, &f.origin, &f.dir);
+                let mean = pts.iter().map(|p| off(p).sqrt()).sum::<f64>() / pts.len() as f64;
+                off(&c[0]) <= MEET_OFF * MEET_OFF
+                    && off(&c[3]) <= MEET_OFF * MEET_OFF
+                    && mean <= cubic() + tol
+            })
+        };
         samples
             .iter()
             .all(|p| seg_dist2(p, &c[0], &c[3]) <= far * far)
             && (within_a_spacing(&samples)
-                || mean_distance(targets, owned, &ls) <= mean_distance(targets, owned, &cs) + tol)
+                || mean_distance(targets, owned, &ls) <= cubic() + tol
+                || on_fitted_line())
     });
     if straight {
         return Piece::Line([c[0], c[3]]);
@@ -1548,6 +1563,9 @@ const MISSED_MAX: usize = 20_000;
 const BENT_ANGLE: f64 = 30.0;
 /// Largest turn (degrees) between the two halves of one straight run there.
 const RUN_HALVES_ANGLE: f64 = 6.0;
+/// Farthest (spacings) the bent cubic's ends may lie off their runs' lines:
+/// stage 2 bends an end a little round the next corner too.
+const BENT_END_OFF: f64 = 3.0;
 
 /// Two lines for a cubic bent round a corner: its points `owned`, in the
 /// order of travel, split into two straight runs (see [`RunFit`]) that turn
@@ -1614,7 +1632,7 @@ fn split_bent_cubic(
     }
     let m = lines_meet(&[(la.origin, ua), (lz.origin, uz)])?;
     let near = |p: &P3, q: &P3| dist2(p, q) <= reach * reach;
-    let on = |p: &P3, f: &RunFit| off_line2(p, &f.origin, &f.dir) <= MEET_OFF * MEET_OFF;
+    let on = |p: &P3, f: &RunFit| off_line2(p, &f.origin, &f.dir) <= BENT_END_OFF * BENT_END_OFF;
     (near(&m, &pts[b - 1]) && near(&m, &pts[b]) && on(&c[0], &la) && on(&c[3], &lz))
         .then_some([[c[0], m], [m, c[3]]])
 }
@@ -1870,6 +1888,57 @@ mod tests {
         assert!(out.curves.iter().all(|c| matches!(c, Piece::Line(_))));
         assert_eq!(out.junctions.len(), 1);
         assert!(norm(&sub(&out.junctions[0].position, &[40.0, 0.0, 0.0])) < 0.5);
+        // Its ends bent a little round the next corners too (2 spacings off
+        // the edges' lines): still two lines.
+        let mut hooked = c;
+        hooked[0][1] += 2.0;
+        hooked[3][0] -= 2.0;
+        let [l, r] = split_bent_cubic(&hooked, &pts, &all, 8.0).expect("a corner");
+        assert!(norm(&sub(&l[1], &[40.0, 0.0, 0.0])) < 0.5, "{l:?}");
+        assert_eq!((l[0], r[1]), (hooked[0], hooked[3]));
+        // Ends far off the lines are not this cubic's.
+        let mut off = c;
+        off[0][1] += 4.0;
+        assert!(split_bent_cubic(&off, &pts, &all, 8.0).is_none());
+    }
+
+    #[test]
+    fn a_hooked_cubic_on_noisy_straight_points_is_a_line() {
+        // Points along y = 0 with noise of about a spacing, and the cubic
+        // stage 2 leaves between two junctions, its start a spacing low and
+        // hooked back round the corner: it fits the points a little better
+        // than its tilted chord, but the points follow a line and both ends
+        // lie on it.
+        let mut state = 12345u64;
+        let mut noise = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 3.0
+        };
+        let pts: Vec<P3> = (0..=300)
+            .map(|i| [f64::from(i) / 3.0, noise(), noise()])
+            .collect();
+        let owned: Vec<u32> = (0..pts.len() as u32).collect();
+        let c = [
+            [0.0, -1.0, 0.0],
+            [-12.0, 0.3, 0.0],
+            [60.0, 0.0, 0.0],
+            [100.0, 0.0, 0.0],
+        ];
+        let chord = KdIndex::new(&dense(&[c[0], c[3]]));
+        let cubic = KdIndex::new(&dense(&c));
+        assert!(
+            mean_distance(&pts, &owned, &chord) > mean_distance(&pts, &owned, &cubic) + 0.05,
+            "the chord should fit worse"
+        );
+        let piece = choose_piece(&c, [false; 2], &pts, &owned, Some(0.05), None);
+        assert_eq!(piece, Piece::Line([c[0], c[3]]));
+        // Ends off the points' line keep the cubic's test.
+        let mut off = c;
+        off[0][1] = -3.0;
+        let piece = choose_piece(&off, [false; 2], &pts, &owned, Some(0.05), None);
+        assert!(matches!(piece, Piece::Cubic(_)), "{piece:?}");
     }
 
     #[test]

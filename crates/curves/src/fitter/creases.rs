@@ -87,6 +87,10 @@ const SPUR: f64 = 8.0;
 /// edge's own points fitted as a wavy cubic or arc, and the edge replaces it.
 const ALONG: f64 = 2.0 * MEET;
 const ALONG_SHARE: f64 = 0.8;
+/// The wider tube (spacings) for a curve other than a line joined to
+/// nothing: the field smears a concave crease's density beside it, and such
+/// a streak fitted on its own hangs free beside the edge.
+const LOOSE_ALONG: f64 = 12.0;
 
 /// Adds the hidden creases of `c`; returns how many lines were added.
 /// Only lines take part: a crease between curved faces is not a line.
@@ -367,7 +371,7 @@ fn round(c: &mut Cleaned) -> usize {
         .enumerate()
         .map(|(i, r)| {
             let own: Vec<usize> = c.junctions[r.junction].ends.iter().map(|e| e.0).collect();
-            let along = runs_along(c, &dense, r, &own, reach);
+            let along = runs_along(c, &dense, &at_junction, r, &own, reach);
             let mut best: Option<(f64, Stop)> = None;
             for (k, q) in rays.iter().enumerate() {
                 if k == i {
@@ -395,7 +399,7 @@ fn round(c: &mut Cleaned) -> usize {
                 // Only what runs along the new edge itself goes.
                 let mut gone: Vec<usize> = along
                     .into_iter()
-                    .filter(|&k| share_along(&dense[k], r, s) >= ALONG_SHARE)
+                    .filter(|&k| share_along(&dense[k], r, s, tube(&at_junction, k)) >= ALONG_SHARE)
                     .collect();
                 let (s, stop) = match stand_in(c, &at_junction, r, stop, s) {
                     Some((t, on, k)) => {
@@ -443,25 +447,42 @@ fn stand_in(
     ))
 }
 
-/// The share of `samples` within [`ALONG`] of ray `r` up to `s`.
-fn share_along(samples: &[P3], r: &Ray, s: f64) -> f64 {
+/// The share of `samples` within `tube` of ray `r` up to `s`.
+fn share_along(samples: &[P3], r: &Ray, s: f64, tube: f64) -> f64 {
     let near = samples
         .iter()
         .filter(|p| {
             let w = sub(p, &r.origin);
             let t = dot(&w, &r.dir);
-            t > 0.0 && t < s + ALONG && norm(&sub(&w, &scale(&r.dir, t))) < ALONG
+            t > 0.0 && t < s + tube && norm(&sub(&w, &scale(&r.dir, t))) < tube
         })
         .count();
     near as f64 / samples.len().max(1) as f64
 }
 
+/// The tube around a new edge that curve `k` must run in to give way to it:
+/// [`LOOSE_ALONG`] when neither of its ends is at a junction, else [`ALONG`].
+fn tube(at_junction: &HashMap<(usize, bool), usize>, k: usize) -> f64 {
+    if at_junction.contains_key(&(k, false)) || at_junction.contains_key(&(k, true)) {
+        ALONG
+    } else {
+        LOOSE_ALONG
+    }
+}
+
 /// The curves other than lines (and not of `own`) that run along ray `r`
-/// for [`ALONG_SHARE`] of their length.
-fn runs_along(c: &Cleaned, dense: &[Vec<P3>], r: &Ray, own: &[usize], reach: f64) -> Vec<usize> {
+/// for [`ALONG_SHARE`] of their length (in their [`tube`]).
+fn runs_along(
+    c: &Cleaned,
+    dense: &[Vec<P3>],
+    at_junction: &HashMap<(usize, bool), usize>,
+    r: &Ray,
+    own: &[usize],
+    reach: f64,
+) -> Vec<usize> {
     (0..c.curves.len())
         .filter(|k| !own.contains(k) && !matches!(c.curves[*k], Piece::Line(_)))
-        .filter(|&k| share_along(&dense[k], r, reach) >= ALONG_SHARE)
+        .filter(|&k| share_along(&dense[k], r, reach, tube(at_junction, k)) >= ALONG_SHARE)
         .collect()
 }
 
@@ -875,6 +896,36 @@ mod tests {
             .collect();
         assert_eq!(cubics, [&Piece::Cubic(apart)]);
         assert!(c.junctions.iter().all(|j| j.ends.len() == 3));
+    }
+
+    #[test]
+    fn a_loose_streak_beside_a_crease_gives_way_to_it() {
+        // A hooked cubic joined to nothing, 6 to 9 spacings beside the
+        // vertical crease (the field's smear of it): the crease replaces it.
+        let streak = [
+            [3.0, 10.0, 90.0],
+            [1.0, 10.0, 75.0],
+            [2.0, 12.0, 65.0],
+            [4.0, 8.0, 62.0],
+        ];
+        let mut c = plates();
+        c.curves.push(Piece::Cubic(streak));
+        assert_eq!(complete(&mut c, &[]), 3);
+        assert!(has_line(&c, [10.0, 10.0, 100.0], [10.0, 10.0, 10.0], 1e-6));
+        assert!(c.curves.iter().all(|p| matches!(p, Piece::Line(_))));
+        // Joined to another edge, the same curve is an edge of its own and
+        // stays.
+        let mut c = plates();
+        c.curves.push(Piece::Cubic(streak));
+        c.curves
+            .push(Piece::Line([[3.0, 10.0, 90.0], [3.0, 60.0, 90.0]]));
+        let k = c.curves.len();
+        c.junctions.push(JunctionOut {
+            position: streak[0],
+            ends: vec![(k - 2, false), (k - 1, false)],
+        });
+        assert_eq!(complete(&mut c, &[]), 3);
+        assert!(c.curves.contains(&Piece::Cubic(streak)));
     }
 
     #[test]

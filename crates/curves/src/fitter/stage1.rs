@@ -159,6 +159,8 @@ fn run_ransac(
     let mut alive = vec![true; points.len()];
     let mut n_alive = points.len();
     let mut lines = Vec::new();
+    // Each line's median distance from the points it took.
+    let mut spreads = Vec::new();
     let mut rounds = 0;
     let mut failures = 0;
     let mut work = Work::default();
@@ -210,16 +212,23 @@ fn run_ransac(
             line = polish(points, &alive, line, cfg, seed, rounds, &mut work);
         }
         let r2 = cfg.delete_radius * cfg.delete_radius;
-        let mut removed = 0;
+        let mut off = Vec::new();
         for (p, a) in points.iter().zip(alive.iter_mut()) {
-            if *a && seg_dist2(p, &line[0], &line[1]) <= r2 {
-                *a = false;
-                removed += 1;
+            if *a {
+                let d2 = seg_dist2(p, &line[0], &line[1]);
+                if d2 <= r2 {
+                    *a = false;
+                    off.push(d2);
+                }
             }
         }
+        let removed = off.len();
         n_alive -= removed;
         if removed > cfg.min_support {
+            let mid = removed / 2;
+            let median = off.select_nth_unstable_by(mid, f64::total_cmp).1.sqrt();
             lines.push(line);
+            spreads.push(median);
         }
         progress(FitProgress::Stage1 {
             round: rounds,
@@ -227,7 +236,119 @@ fn run_ransac(
             remaining: n_alive,
         });
     }
+    let lines = merge_collinear(lines, spreads, points, max_gap);
     Stage1Result { lines, rounds }
+}
+
+/// Largest angle (degrees) between two stage-1 lines that [`merge_collinear`] joins.
+const COLLINEAR_ANGLE: f64 = 5.0;
+/// Farthest (spacings) an end of either line may lie off the joined line.
+const COLLINEAR_OFF: f64 = 1.5;
+/// Longest gap (spacings) between the facing ends of two lines that join.
+const COLLINEAR_GAP: f64 = 8.0;
+/// Largest median distance (spacings) of a line's points from it for the
+/// line to join another: only crisp lines join, whose ends are placed well
+/// (a voxel grid's points lie within a quarter spacing; points as noisy as
+/// their spacing leave corners to the clean-up, which places them better).
+const COLLINEAR_SPREAD: f64 = 1.0;
+/// Points within this (spacings) of a probe along the gap count for it.
+const COLLINEAR_PROBE: f64 = 2.0;
+
+/// Collinear pieces of one straight edge become one line: two lines within
+/// [`COLLINEAR_ANGLE`] of each other, one beyond the other's end by at most
+/// [`COLLINEAR_GAP`], their facing ends within [`COLLINEAR_OFF`] of the line
+/// through their far ends, where the points run along the gap with holes
+/// of at most `max_gap` (the growth stopped at a slightly longer hole).
+/// Otherwise each piece's free end hangs in the gap, where stage 2 lets
+/// whatever points lie nearest, however far, pull it off the edge.
+fn merge_collinear(
+    mut lines: Vec<[P3; 2]>,
+    mut spreads: Vec<f64>,
+    points: &[P3],
+    max_gap: f64,
+) -> Vec<[P3; 2]> {
+    if lines.len() < 2 {
+        return lines;
+    }
+    let tree = KdIndex::new(points);
+    let cos = COLLINEAR_ANGLE.to_radians().cos();
+    'again: loop {
+        for a in 0..lines.len() {
+            if spreads[a] > COLLINEAR_SPREAD {
+                continue;
+            }
+            for b in a + 1..lines.len() {
+                if spreads[b] > COLLINEAR_SPREAD {
+                    continue;
+                }
+                if let Some(m) = join(&lines[a], &lines[b], &tree, cos, max_gap) {
+                    lines[a] = m;
+                    spreads[a] = spreads[a].max(spreads[b]);
+                    lines.remove(b);
+                    spreads.remove(b);
+                    continue 'again;
+                }
+            }
+        }
+        return lines;
+    }
+}
+
+/// The line through the far ends of `a` and `b`, if they join (see
+/// [`merge_collinear`]).
+fn join(a: &[P3; 2], b: &[P3; 2], tree: &KdIndex, cos: f64, max_gap: f64) -> Option<[P3; 2]> {
+    let da = sub(&a[1], &a[0]);
+    let la = dot(&da, &da).sqrt();
+    if !(la > 0.0) {
+        return None;
+    }
+    let u = scale(&da, 1.0 / la);
+    let db = sub(&b[1], &b[0]);
+    let lb = dot(&db, &db).sqrt();
+    if !(lb > 0.0) || (dot(&db, &u) / lb).abs() < cos {
+        return None;
+    }
+    // b along a's direction.
+    let b = if dot(&db, &u) < 0.0 { [b[1], b[0]] } else { *b };
+    let t = |p: &P3| dot(&sub(p, &a[0]), &u);
+    // Which side b lies on; the facing ends and the gap between them.
+    let (first, second) = if t(&b[0]) >= la {
+        (*a, b)
+    } else if t(&b[1]) <= 0.0 {
+        (b, *a)
+    } else {
+        return None;
+    };
+    let gap = dot(&sub(&second[0], &first[1]), &u);
+    if !(0.0..=COLLINEAR_GAP).contains(&gap) {
+        return None;
+    }
+    let merged = [first[0], second[1]];
+    let off2 = COLLINEAR_OFF * COLLINEAR_OFF;
+    if [first[1], second[0]]
+        .iter()
+        .any(|p| seg_dist2(p, &merged[0], &merged[1]) > off2)
+    {
+        return None;
+    }
+    // The points run along the gap.
+    let n = (gap / 0.5).ceil().max(1.0) as usize;
+    let mut empty = 0.0;
+    for k in 0..=n {
+        let x = lerp(&first[1], &second[0], k as f64 / n as f64);
+        if tree
+            .nearest(&x)
+            .is_some_and(|(_, d2)| d2 <= COLLINEAR_PROBE * COLLINEAR_PROBE)
+        {
+            empty = 0.0;
+        } else {
+            empty += gap / n as f64;
+            if empty > max_gap {
+                return None;
+            }
+        }
+    }
+    Some(merged)
 }
 
 /// Adam on the chamfer loss against the remaining points near the line
@@ -359,4 +480,97 @@ fn grow_line(
         }
     }
     best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Points one spacing apart along x from 0 to 100 at height `y`,
+    /// except in `hole`.
+    fn row(y: f64, hole: (f64, f64)) -> Vec<P3> {
+        (0..=100)
+            .map(f64::from)
+            .filter(|&x| x <= hole.0 || x >= hole.1)
+            .map(|x| [x, y, 0.0])
+            .collect()
+    }
+
+    /// Spreads of `n` crisp lines (points on a voxel grid).
+    fn crisp(n: usize) -> Vec<f64> {
+        vec![0.3; n]
+    }
+
+    #[test]
+    fn pieces_of_one_straight_edge_become_one_line() {
+        // The growth stopped at a hole of 5 spacings (over its 3); the points
+        // run on along the gap of 6 between the pieces.
+        let pts = row(0.0, (40.0, 45.0));
+        let lines = vec![
+            [[0.0, 0.0, 0.0], [39.0, 0.2, 0.0]],
+            [[45.0, 0.3, 0.0], [100.0, 0.0, 0.0]],
+        ];
+        assert_eq!(
+            merge_collinear(lines, crisp(2), &pts, 3.0),
+            vec![[[0.0, 0.0, 0.0], [100.0, 0.0, 0.0]]]
+        );
+        // Either order, either direction.
+        let lines = vec![
+            [[100.0, 0.0, 0.0], [45.0, 0.3, 0.0]],
+            [[0.0, 0.0, 0.0], [39.0, 0.2, 0.0]],
+        ];
+        assert_eq!(merge_collinear(lines, crisp(2), &pts, 3.0).len(), 1);
+    }
+
+    #[test]
+    fn lines_apart_beside_or_across_a_hole_stay_two() {
+        let pts = row(0.0, (40.0, 45.0));
+        // A gap longer than the reach.
+        let far = vec![
+            [[0.0, 0.0, 0.0], [30.0, 0.0, 0.0]],
+            [[45.0, 0.0, 0.0], [100.0, 0.0, 0.0]],
+        ];
+        assert_eq!(merge_collinear(far.clone(), crisp(2), &pts, 3.0), far);
+        // Parallel edges three spacings apart, overlapping or not.
+        let mut both = pts.clone();
+        both.extend(row(3.0, (-1.0, -1.0)));
+        let side = vec![
+            [[0.0, 0.0, 0.0], [40.0, 0.0, 0.0]],
+            [[44.0, 3.0, 0.0], [100.0, 3.0, 0.0]],
+        ];
+        assert_eq!(merge_collinear(side.clone(), crisp(2), &both, 3.0), side);
+        // A gap of 7 with no points in it: two edges in a row.
+        let holed = row(0.0, (39.5, 46.5));
+        let gap = vec![
+            [[0.0, 0.0, 0.0], [39.0, 0.0, 0.0]],
+            [[46.0, 0.0, 0.0], [100.0, 0.0, 0.0]],
+        ];
+        assert_eq!(merge_collinear(gap.clone(), crisp(2), &holed, 3.0), gap);
+        // Turned by more than the angle.
+        let bent = vec![
+            [[0.0, 0.0, 0.0], [40.0, 0.0, 0.0]],
+            [[44.0, 0.0, 0.0], [100.0, 8.0, 0.0]],
+        ];
+        assert_eq!(merge_collinear(bent.clone(), crisp(2), &pts, 3.0), bent);
+    }
+
+    #[test]
+    fn noisy_lines_do_not_join() {
+        // The same two pieces as above, but one of them took points spread
+        // more than a spacing about it: where its end lies is not known well
+        // enough to join it.
+        let pts = row(0.0, (40.0, 45.0));
+        let lines = vec![
+            [[0.0, 0.0, 0.0], [39.0, 0.2, 0.0]],
+            [[45.0, 0.3, 0.0], [100.0, 0.0, 0.0]],
+        ];
+        assert_eq!(
+            merge_collinear(lines.clone(), vec![0.3, 1.2], &pts, 3.0),
+            lines
+        );
+        assert_eq!(
+            merge_collinear(lines.clone(), vec![1.2, 0.3], &pts, 3.0),
+            lines
+        );
+    }
 }
