@@ -248,8 +248,9 @@ const COLLINEAR_OFF: f64 = 1.5;
 const COLLINEAR_GAP: f64 = 8.0;
 /// Largest median distance (spacings) of a line's points from it for the
 /// line to join another: only crisp lines join, whose ends are placed well
-/// (a voxel grid's points lie within a quarter spacing; points as noisy as
-/// their spacing leave corners to the clean-up, which places them better).
+/// (a voxel grid's points lie within a quarter spacing of their line; where
+/// they scatter by more than a spacing, a line's end says little about where
+/// the edge goes on).
 const COLLINEAR_SPREAD: f64 = 1.0;
 /// Points within this (spacings) of a probe along the gap count for it.
 const COLLINEAR_PROBE: f64 = 2.0;
