@@ -506,6 +506,12 @@ fn split_corners(c: &[P3; 4], angle: f64, window: f64, min_len: f64, depth: u32)
 /// (half a spacing apart) has a point within [`SUPPORT_RADIUS`], except in
 /// empty stretches of at most [`SUPPORT_GAP`] spacings.
 pub(crate) fn supported(tree: &KdIndex, p: &P3, q: &P3) -> bool {
+    supported_within(tree, p, q, SUPPORT_RADIUS, SUPPORT_GAP)
+}
+
+/// [`supported`] with its own probe radius and longest empty stretch
+/// (spacings).
+pub(crate) fn supported_within(tree: &KdIndex, p: &P3, q: &P3, radius: f64, gap: f64) -> bool {
     let len = dist2(p, q).sqrt();
     let n = (len / 0.5).ceil().max(1.0) as usize;
     let mut empty = 0.0;
@@ -513,12 +519,12 @@ pub(crate) fn supported(tree: &KdIndex, p: &P3, q: &P3) -> bool {
         let x = super::geom::lerp(p, q, k as f64 / n as f64);
         if tree
             .nearest(&x)
-            .is_some_and(|(_, d2)| d2 <= SUPPORT_RADIUS * SUPPORT_RADIUS)
+            .is_some_and(|(_, d2)| d2 <= radius * radius)
         {
             empty = 0.0;
         } else {
             empty += len / n as f64;
-            if empty > SUPPORT_GAP {
+            if empty > gap {
                 return false;
             }
         }
@@ -1407,26 +1413,26 @@ fn choose_piece(
         // The chord also has to stay near the cubic (a guard for
         // curves with little data).
         let far = 4.0 * tol.max(0.5);
-        let cubic = || mean_distance(targets, owned, &cs);
         // Or the points follow a line and both ends lie on it: a junction a
         // spacing off that line (noisy points) tilts the chord, and the cubic
         // then fits a little better by hooking round the corner.
-        let on_fitted_line = || {
+        let on_fitted_line = |cubic: f64| {
             let pts: Vec<P3> = owned.iter().map(|&i| targets[i as usize]).collect();
             line_fit(&pts).is_some_and(|f| {
                 let off = |p: &P3| off_line2(p, &f.origin, &f.dir);
                 let mean = pts.iter().map(|p| off(p).sqrt()).sum::<f64>() / pts.len() as f64;
                 off(&c[0]) <= MEET_OFF * MEET_OFF
                     && off(&c[3]) <= MEET_OFF * MEET_OFF
-                    && mean <= cubic() + tol
+                    && mean <= cubic + tol
             })
         };
         samples
             .iter()
             .all(|p| seg_dist2(p, &c[0], &c[3]) <= far * far)
-            && (within_a_spacing(&samples)
-                || mean_distance(targets, owned, &ls) <= cubic() + tol
-                || on_fitted_line())
+            && (within_a_spacing(&samples) || {
+                let cubic = mean_distance(targets, owned, &cs);
+                mean_distance(targets, owned, &ls) <= cubic + tol || on_fitted_line(cubic)
+            })
     });
     if straight {
         return Piece::Line([c[0], c[3]]);

@@ -3,7 +3,8 @@
 use rand::Rng;
 use rayon::prelude::*;
 
-use super::geom::{Moments, add, lerp, scale, seg_dist2};
+use super::cleanup::supported_within;
+use super::geom::{Moments, add, lerp, norm, scale, seg_dist2};
 use super::index::{Grid, KdIndex, P3, dot, sub};
 use super::optim::{Adam, Bundle, ChamferSpec, Layout, Targets, Work, chamfer_gradient, mix, rng};
 use super::{FitProgress, LineInit, Stage1Config};
@@ -299,13 +300,13 @@ fn merge_collinear(
 /// [`merge_collinear`]).
 fn join(a: &[P3; 2], b: &[P3; 2], tree: &KdIndex, cos: f64, max_gap: f64) -> Option<[P3; 2]> {
     let da = sub(&a[1], &a[0]);
-    let la = dot(&da, &da).sqrt();
+    let la = norm(&da);
     if !(la > 0.0) {
         return None;
     }
     let u = scale(&da, 1.0 / la);
     let db = sub(&b[1], &b[0]);
-    let lb = dot(&db, &db).sqrt();
+    let lb = norm(&db);
     if !(lb > 0.0) || (dot(&db, &u) / lb).abs() < cos {
         return None;
     }
@@ -333,23 +334,7 @@ fn join(a: &[P3; 2], b: &[P3; 2], tree: &KdIndex, cos: f64, max_gap: f64) -> Opt
         return None;
     }
     // The points run along the gap.
-    let n = (gap / 0.5).ceil().max(1.0) as usize;
-    let mut empty = 0.0;
-    for k in 0..=n {
-        let x = lerp(&first[1], &second[0], k as f64 / n as f64);
-        if tree
-            .nearest(&x)
-            .is_some_and(|(_, d2)| d2 <= COLLINEAR_PROBE * COLLINEAR_PROBE)
-        {
-            empty = 0.0;
-        } else {
-            empty += gap / n as f64;
-            if empty > max_gap {
-                return None;
-            }
-        }
-    }
-    Some(merged)
+    supported_within(tree, &first[1], &second[0], COLLINEAR_PROBE, max_gap).then_some(merged)
 }
 
 /// Adam on the chamfer loss against the remaining points near the line
