@@ -40,6 +40,13 @@ pub struct GeometryEdges {
     pub merge: bool,
     /// Seed of the training.
     pub seed: u64,
+    /// Weight of the binary entropy of each ray's opacity in training (against haze; see
+    /// `RadianceTrainConfig::opacity_entropy`).
+    #[serde(default)]
+    pub opacity_entropy: f32,
+    /// ... from this fraction of the steps on.
+    #[serde(default)]
+    pub opacity_entropy_from: f32,
 }
 
 impl Default for GeometryEdges {
@@ -55,6 +62,8 @@ impl Default for GeometryEdges {
             masks: true,
             merge: true,
             seed: 0,
+            opacity_entropy: 0.01,
+            opacity_entropy_from: 0.5,
         }
     }
 }
@@ -92,6 +101,8 @@ pub fn geometry_recipe(scene: &Scene, g: &GeometryEdges) -> RadianceTrainConfig 
         steps: g.steps.max(1),
         patches: g.patches.max(1),
         view_background: Some(g.background_side.max(2)),
+        opacity_entropy: g.opacity_entropy,
+        opacity_entropy_from: g.opacity_entropy_from,
         ..crate::radiance::grid_recipe(
             resolution,
             [lo.x as f32, lo.y as f32, lo.z as f32],

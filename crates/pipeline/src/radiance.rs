@@ -183,6 +183,8 @@ pub(crate) fn grid_recipe(
         occupancy_min_sigma: 0.0,
         seed,
         view_background: None,
+        opacity_entropy: 0.0,
+        opacity_entropy_from: 0.0,
     }
 }
 

@@ -109,6 +109,8 @@ pub struct RayOutputGrad {
     pub normal: [f32; 3],
     /// With respect to [`RayOutput::near_density`].
     pub near_density: f32,
+    /// With respect to [`RayOutput::opacity`].
+    pub opacity: f32,
 }
 
 /// A coarse occupancy grid over the field's box: samples in empty cells are skipped.
@@ -296,13 +298,15 @@ pub fn march_backward<F: RadianceField>(
     let dot3 = |a: [f32; 3], b: [f32; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
     // g . O, then peel off each sample's share to get g . (what lies behind sample k).
     let o = s.last;
-    let mut rest = dot3(d.rgb, o.rgb) + d.depth * o.depth + dot3(d.normal, o.normal);
+    // The opacity is the composite of the value 1 (and 0 behind the field).
+    let mut rest =
+        dot3(d.rgb, o.rgb) + d.depth * o.depth + dot3(d.normal, o.normal) + d.opacity * o.opacity;
     s.d_out.clear();
     s.d_out.reserve(n);
     for k in 0..n {
         let smp = s.out[k];
         let w = s.trans[k] * s.alpha[k];
-        let q = dot3(d.rgb, smp.rgb) + d.depth * s.t[k] + dot3(d.normal, smp.normal);
+        let q = dot3(d.rgb, smp.rgb) + d.depth * s.t[k] + dot3(d.normal, smp.normal) + d.opacity;
         rest -= w * q;
         let t_after = s.trans[k] * (1.0 - s.alpha[k]);
         let near = if s.t[k] < s.near_t {
@@ -377,8 +381,9 @@ mod tests {
             .zip(d)
             .map(|(r, d)| {
                 let o = march_forward(field, r, s, None, 0.3, true, &mut scratch);
-                let mut v =
-                    f64::from(d.depth * o.depth) + f64::from(d.near_density * o.near_density);
+                let mut v = f64::from(d.depth * o.depth)
+                    + f64::from(d.near_density * o.near_density)
+                    + f64::from(d.opacity * o.opacity);
                 for a in 0..3 {
                     v += f64::from(d.rgb[a] * o.rgb[a]) + f64::from(d.normal[a] * o.normal[a]);
                 }
@@ -420,6 +425,7 @@ mod tests {
                 depth: rng.random_range(-1.0..1.0),
                 normal: std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
                 near_density: rng.random_range(-1.0..1.0),
+                opacity: rng.random_range(-1.0..1.0),
             })
             .collect();
         let n = field.params().len();

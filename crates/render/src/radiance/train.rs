@@ -116,6 +116,15 @@ pub struct RadianceTrainConfig {
     /// constant `background`.
     #[serde(default)]
     pub view_background: Option<u32>,
+    /// Weight of the binary entropy of each ray's opacity (Neural Volumes' opacity prior):
+    /// it pushes every ray to be either empty or opaque, against the haze a field grows
+    /// behind photographs whose backgrounds differ from view to view; 0: off.
+    #[serde(default)]
+    pub opacity_entropy: f32,
+    /// The entropy applies from this fraction of the steps on, once the field has taken the
+    /// object's shape (from the start it empties every ray).
+    #[serde(default)]
+    pub opacity_entropy_from: f32,
 }
 
 /// The 4 vertices (flat index within a view) and bilinear weights of a per-view background
@@ -154,6 +163,9 @@ pub struct RadianceLossRecord {
     pub depth_reg: f32,
     /// The normal hinge (weighted).
     pub normal_reg: f32,
+    /// The opacity entropy (weighted, per ray; 0 while it is off).
+    #[serde(default)]
+    pub entropy: f32,
     /// Samples evaluated per ray.
     pub samples_per_ray: f32,
     /// Grid resolution.
@@ -217,6 +229,7 @@ struct Worker {
     observed_rays: u64,
     depth_reg: f64,
     normal_reg: f64,
+    entropy: f64,
     samples: u64,
     /// The per-view backgrounds' gradient (empty without them).
     bg_grad: Vec<f32>,
@@ -232,6 +245,7 @@ impl Worker {
             rng: Pcg64Mcg::seed_from_u64(seed),
             mse: 0.0,
             observed_rays: 0,
+            entropy: 0.0,
             depth_reg: 0.0,
             normal_reg: 0.0,
             samples: 0,
@@ -481,6 +495,11 @@ pub fn train_radiance(
                         scale,
                         reg_scale,
                         backgrounds,
+                        if frac >= cfg.opacity_entropy_from {
+                            cfg.opacity_entropy
+                        } else {
+                            0.0
+                        },
                         w,
                     );
                 }
@@ -512,11 +531,13 @@ pub fn train_radiance(
             }
         }
         let (mut mse, mut dreg, mut nreg, mut samples, mut observed) = (0.0, 0.0, 0.0, 0u64, 0u64);
+        let mut entropy = 0.0;
         for w in &mut workers {
             mse += std::mem::take(&mut w.mse);
             observed += std::mem::take(&mut w.observed_rays);
             dreg += std::mem::take(&mut w.depth_reg);
             nreg += std::mem::take(&mut w.normal_reg);
+            entropy += std::mem::take(&mut w.entropy);
             samples += std::mem::take(&mut w.samples);
         }
         total_samples += samples;
@@ -537,6 +558,7 @@ pub fn train_radiance(
                 psnr: -10.0 * mse.max(1e-12).log10(),
                 depth_reg: (dreg / patches.len() as f64) as f32,
                 normal_reg: (nreg / patches.len() as f64) as f32,
+                entropy: (entropy / rays) as f32,
                 samples_per_ray: (samples as f64 / rays) as f32,
                 resolution: grid.config().resolution,
             });
@@ -580,6 +602,7 @@ fn train_patch(
     scale: f32,
     reg_scale: f32,
     backgrounds: Option<(u32, &[f32])>,
+    opacity_weight: f32,
     w: &mut Worker,
 ) {
     let im = &images[p.view as usize];
@@ -630,6 +653,13 @@ fn train_patch(
     let e: [f32; 4] = std::array::from_fn(|i| im.smooth[px[i]]);
     let scale = if im.observed { scale } else { 0.0 };
     let (losses, mut d) = patch_loss(&out, &gt, &e, reg, normals, scale, reg_scale);
+    if opacity_weight > 0.0 {
+        for i in 0..4 {
+            let (l, g) = opacity_entropy(out[i].opacity, opacity_weight);
+            w.entropy += f64::from(l);
+            d[i].opacity += reg_scale * g;
+        }
+    }
     if let Some((_, weight)) = occlusion {
         for g in &mut d {
             g.near_density = weight;
@@ -653,6 +683,23 @@ fn train_patch(
     for i in 0..4 {
         march_backward(field, &d[i], &mut w.scratch[i], &mut w.grad, &mut w.touched);
     }
+}
+
+/// Opacities are clamped this far inside (0, 1) for the entropy, whose slope is infinite at
+/// both ends.
+const OPACITY_CLAMP: f32 = 1e-4;
+
+/// `weight` times the binary entropy of `opacity`, and its derivative (0 where the opacity is
+/// clamped).
+fn opacity_entropy(opacity: f32, weight: f32) -> (f32, f32) {
+    let o = opacity.clamp(OPACITY_CLAMP, 1.0 - OPACITY_CLAMP);
+    let h = -(o * o.ln() + (1.0 - o) * (1.0 - o).ln());
+    let d = if opacity == o {
+        ((1.0 - o) / o).ln()
+    } else {
+        0.0
+    };
+    (weight * h, weight * d)
 }
 
 /// The losses of one 2x2 patch (squared colour error summed, the weighted depth and normal
@@ -827,11 +874,13 @@ mod tests {
             occupancy_min_sigma: 0.05,
             seed: 1,
             view_background: None,
+            opacity_entropy: 0.0,
+            opacity_entropy_from: 0.0,
         }
     }
 
     #[test]
-    fn view_background_gradients_match_finite_differences() {
+    fn view_background_and_entropy_gradients_match_finite_differences() {
         let mut rng = Pcg64Mcg::seed_from_u64(5);
         let config = RadianceGridConfig {
             resolution: [5, 4, 6],
@@ -886,7 +935,8 @@ mod tests {
             x: 2,
             y: 1,
         };
-        // The patch's colour loss and the gradients, at given field and background values.
+        // The patch's colour loss and opacity entropy, and the gradients, at given field and
+        // background values.
         let run = |params: &[f32], bg: &[f32]| {
             let field = RadianceGrid::with_params(config, params.to_vec()).unwrap();
             let mut wk = Worker::new(params.len(), bg.len(), 9);
@@ -902,9 +952,10 @@ mod tests {
                 1.0,
                 1.0,
                 Some((side, bg)),
+                0.3,
                 &mut wk,
             );
-            (wk.mse, wk.grad, wk.bg_grad)
+            (wk.mse + wk.entropy, wk.grad, wk.bg_grad)
         };
         let (_, grad, bg_grad) = run(&params, &bg0);
         assert!(bg_grad.iter().any(|&g| g.abs() > 1e-3), "{bg_grad:?}");
@@ -941,6 +992,29 @@ mod tests {
             checked += 1;
         }
         assert!(checked > 10, "{checked} field parameters checked");
+    }
+
+    #[test]
+    fn the_opacity_entropy_pushes_rays_to_empty_or_opaque() {
+        for o in [0.01f32, 0.2, 0.45, 0.5, 0.7, 0.98] {
+            let (l, d) = opacity_entropy(o, 0.5);
+            let h = 1e-3;
+            let fd = (opacity_entropy(o + h, 0.5).0 - opacity_entropy(o - h, 0.5).0) / (2.0 * h);
+            assert!((fd - d).abs() < 2e-3, "{o}: {fd} vs {d}");
+            assert!((0.0..=0.5 * std::f32::consts::LN_2 + 1e-6).contains(&l));
+            // Descent lowers opacities under one half and raises those above.
+            assert!(if o < 0.5 {
+                d > 0.0
+            } else if o > 0.5 {
+                d < 0.0
+            } else {
+                d.abs() < 1e-6
+            });
+        }
+        for o in [0.0, 1.0, -0.1, 1.2] {
+            let (l, d) = opacity_entropy(o, 1.0);
+            assert!(l.is_finite() && l < 2e-3 && d == 0.0, "{o}: {l} {d}");
+        }
     }
 
     #[test]
