@@ -64,6 +64,21 @@ pub trait Field: Send + Sync {
         self.touched(tape, scratch);
         mask.mark(scratch);
     }
+
+    /// [`Field::backward`], then [`Field::mark_touched`]: fields that find a sample's
+    /// parameters once for both (the voxel grid) override it.
+    fn backward_marking(
+        &self,
+        tape: &Self::Tape,
+        d_edge: &[f32],
+        d_gray: &[f32],
+        grad: &mut [f32],
+        scratch: &mut Vec<u32>,
+        mask: &mut TouchMask,
+    ) {
+        self.backward(tape, d_edge, d_gray, grad);
+        self.mark_touched(tape, scratch, mask);
+    }
 }
 
 /// The version of the checkpoint header this build writes. Version 1 (no `version` key)

@@ -315,7 +315,8 @@ impl VoxelField {
         let mut frac = [0.0f32; 3];
         for a in 0..3 {
             // The upper face belongs to the last cell, so the +1 corner stays inside.
-            let i = (q[a].floor() as usize).min(n - 2);
+            // q >= 0 here, where truncation is the floor (no libm call).
+            let i = (q[a] as usize).min(n - 2);
             base[a] = i;
             frac[a] = q[a] - i as f32;
         }
@@ -470,6 +471,32 @@ impl Field for VoxelField {
             }
         }
     }
+
+    fn backward_marking(
+        &self,
+        tape: &VoxelTape,
+        d_edge: &[f32],
+        d_gray: &[f32],
+        grad: &mut [f32],
+        _scratch: &mut Vec<u32>,
+        mask: &mut TouchMask,
+    ) {
+        for ((s, de), dg) in tape.samples.iter().zip(d_edge).zip(d_gray) {
+            if s.base == u32::MAX {
+                continue;
+            }
+            let dle = de * s.edge * (1.0 - s.edge);
+            let dlg = dg * s.gray * (1.0 - s.gray);
+            let w = corner_weights(s.frac);
+            let corners = self.corners(s.base);
+            for c in 0..8 {
+                grad[corners[c]] += w[c] * dle;
+                grad[corners[c] + self.gray] += w[c] * dlg;
+                mask.set(corners[c]);
+                mask.set(corners[c] + self.gray);
+            }
+        }
+    }
 }
 
 #[cfg(test)]
@@ -568,7 +595,7 @@ mod tests {
     }
 
     /// Marking straight from the tape sets the bits of the listed indices, no more, in both
-    /// layouts (samples outside the grid included).
+    /// layouts (samples outside the grid included), and so does the fused backward.
     #[test]
     fn marking_from_the_tape_sets_the_listed_bits() {
         for layout in [VoxelLayout::Planar, VoxelLayout::Bricked] {
@@ -596,6 +623,33 @@ mod tests {
                 );
             }
             assert_eq!(direct.is_empty(), from_list.is_empty());
+            // The fused backward adds the same gradient and sets the same bits.
+            let de: Vec<f32> = (0..pos.len())
+                .map(|_| rng.random_range(-1.0..1.0))
+                .collect();
+            let dg: Vec<f32> = (0..pos.len())
+                .map(|_| rng.random_range(-1.0..1.0))
+                .collect();
+            let mut grad = vec![0.25f32; f.num_params()];
+            f.backward(&tape, &de, &dg, &mut grad);
+            let mut fused_grad = vec![0.25f32; f.num_params()];
+            let mut fused = TouchMask::new(f.num_params());
+            f.backward_marking(
+                &tape,
+                &de,
+                &dg,
+                &mut fused_grad,
+                &mut Vec::new(),
+                &mut fused,
+            );
+            assert_eq!(grad, fused_grad, "{layout:?}");
+            for i in 0..f.num_params() {
+                assert_eq!(
+                    fused.contains(i),
+                    direct.contains(i),
+                    "{layout:?} param {i}"
+                );
+            }
         }
     }
 

@@ -395,8 +395,14 @@ fn forward_backward<F: nef_field::Field>(
             c.d_edge[i] = de;
         }
     }
-    field.backward(&c.tape, &c.d_edge, &c.d_gray, &mut c.grad);
-    field.mark_touched(&c.tape, &mut c.touched, &mut c.mask);
+    field.backward_marking(
+        &c.tape,
+        &c.d_edge,
+        &c.d_gray,
+        &mut c.grad,
+        &mut c.touched,
+        &mut c.mask,
+    );
 }
 
 /// The training state is written at most once per this many times the last write took
