@@ -61,8 +61,9 @@ pub struct DensityEdgeReport {
     pub stats: SurfaceStats,
     /// The voxelised box, in the training frame.
     pub bounds: Aabb,
-    /// The training frame the points were mapped out of.
-    pub frame: RadianceFrame,
+    /// The training frame the points were mapped out of (`None`: the region of interest of
+    /// a photo capture, `nef reconstruct --geometry-edges`).
+    pub frame: Option<RadianceFrame>,
     /// Whether the points are in the capture's world frame (`false`: a NeuS checkpoint
     /// without its `scale_mat`, so they are in the normalised frame).
     pub world: bool,
@@ -138,6 +139,24 @@ pub fn density_edges(
 ) -> Result<DensityEdges, PipelineError> {
     cfg.surface.validate()?;
     let field = ckpt.grid()?;
+    let (map, world) = world_map(&ckpt.meta);
+    density_edges_of(&field, &*map, world, Some(ckpt.meta.frame), cfg)
+}
+
+/// [`density_edges`] of a grid in memory, whose points `map` takes from the training frame
+/// to the output frame (`None`: no finite image, the point is dropped); `world` and `frame`
+/// go to the report.
+///
+/// # Errors
+/// As [`density_edges`].
+pub fn density_edges_of(
+    field: &RadianceGrid,
+    map: &(dyn Fn(&Point3<f64>) -> Option<Point3<f64>> + Sync),
+    world: bool,
+    frame: Option<RadianceFrame>,
+    cfg: &DensityEdgeConfig,
+) -> Result<DensityEdges, PipelineError> {
+    cfg.surface.validate()?;
     let gc = field.config();
     let bounds = match cfg.bounds {
         Some(b) => b,
@@ -155,12 +174,11 @@ pub fn density_edges(
     let edges = surface_edges(&volume, &cfg.surface)?;
     drop(volume);
 
-    let (map, world) = world_map(&ckpt.meta);
-    let colours = surface_colours(&field, &edges, grid.cell);
+    let colours = surface_colours(field, &edges, grid.cell);
     let (world_edges, kept) = edges.filter_map(|p| {
         Some(SurfacePoint {
             position: map(&p.position)?,
-            normal: map_normal(&*map, &p.position, &p.normal, grid.cell * 0.25)?,
+            normal: map_normal(map, &p.position, &p.normal, grid.cell * 0.25)?,
             ..*p
         })
     });
@@ -202,7 +220,7 @@ pub fn density_edges(
     let report = DensityEdgeReport {
         stats: edges.stats.clone(),
         bounds,
-        frame: ckpt.meta.frame,
+        frame,
         world,
         dropped_far,
         curves: curves.as_ref().map_or(0, |c| c.curves.len()),

@@ -5,6 +5,7 @@
 use std::time::Instant;
 
 use nef_data::{EdgeMap, Scene};
+use nef_field::RadianceGrid;
 use nef_geometry::Camera;
 use nef_render::radiance::{
     RadianceRay, RadianceTrainConfig, RayOutput, TrainImage, render_rays, render_settings,
@@ -130,13 +131,13 @@ fn box_rays(scene: &Scene, cam: &Camera) -> Vec<RadianceRay> {
 /// every view, and replaces the views' edge maps by their discontinuities (or adds them, with
 /// `merge`). Views without a colour image keep their maps. Returns also, for each view in
 /// `previews`, its rendered normals (`(n + 1) / 2`, black off the surface) beside its
-/// opacity.
+/// opacity, and the trained field (in the scene's frame).
 pub fn apply_geometry_edges(
     scene: &mut Scene,
     g: &GeometryEdges,
     previews: &[usize],
     progress: &mut dyn FnMut(f64, String),
-) -> Result<(GeometryEdgesReport, Vec<image::RgbImage>), PipelineError> {
+) -> Result<(GeometryEdgesReport, Vec<image::RgbImage>, RadianceGrid), PipelineError> {
     let t0 = Instant::now();
     let used: Vec<usize> = (0..scene.views.len())
         .filter(|&i| scene.views[i].rgb.is_some())
@@ -236,7 +237,7 @@ pub fn apply_geometry_edges(
         edge_fraction: edges as f64 / pixels.max(1) as f64,
         masked_views: masked,
     };
-    Ok((report, images))
+    Ok((report, images, grid))
 }
 
 /// A view's rendered normals (black off the surface) and, to their right, its opacity and

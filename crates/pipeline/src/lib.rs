@@ -297,6 +297,11 @@ pub struct ReconstructReport {
     /// The radiance field behind the geometric edge maps (`None`: not asked for).
     #[serde(default)]
     pub geometry_edges: Option<GeometryEdgesReport>,
+    /// The density-gradient edges of that radiance field, written as `density_points.ply`,
+    /// `density_creases.ply` and `density_curves.json` (`None`: no geometric edges, or they
+    /// failed).
+    #[serde(default)]
+    pub density_edges: Option<density_edges::DensityEdgeReport>,
     /// For a capture in its own frame: its region of interest and the map into the
     /// training frame (`null` when the scene's frame is the training frame).
     #[serde(default)]
@@ -368,6 +373,7 @@ pub fn reconstruct_with(
         consistency,
         geometry,
         geometry_previews,
+        density,
     } = run.stage(
         Stage::Load,
         format!("loading {}", scene_dir.display()),
@@ -407,6 +413,25 @@ pub fn reconstruct_with(
         for (k, img) in geometry_previews.iter().enumerate() {
             save_png(img, &staging.path(&format!("geometry_normals_{k}.png")))?;
         }
+        if let Some(d) = &density {
+            let ply = nef_cloud::PlyEncoding::BinaryLittleEndian;
+            nef_cloud::write_ply(
+                staging.path("density_points.ply"),
+                &d.surface,
+                nef_cloud::Frame::World,
+                ply,
+            )?;
+            nef_cloud::write_ply(
+                staging.path("density_creases.ply"),
+                &d.creases,
+                nef_cloud::Frame::World,
+                ply,
+            )?;
+            if let Some(c) = &d.curves {
+                c.write_json(staging.path("density_curves.json"))?;
+                c.write_obj(staging.path("density_curves.obj"), 64)?;
+            }
+        }
         write_outputs(&scene, &curves, &out_curves, cfg, &staging)
     })?;
     let kinds = curves.count_by_kind();
@@ -422,6 +447,7 @@ pub fn reconstruct_with(
         skipped_views: scene.skipped.clone(),
         view_consistency: consistency,
         geometry_edges: geometry,
+        density_edges: density.map(|d| d.report),
         capture: scene.capture,
         resumed,
         seconds,
@@ -510,11 +536,13 @@ fn load(
         },
     )?;
     scene.require_views(MIN_VIEWS)?;
+    let mut density = None;
     let (geometry, previews) = match &cfg.geometry_edges {
         Some(g) => {
             let views = preview_views(scene.views.len(), cfg.previews);
-            let (r, previews) =
+            let (r, previews, grid) =
                 geometry_edges::apply_geometry_edges(&mut scene, g, &views, progress)?;
+            density = density_of_geometry(&scene, &grid, cfg.frame);
             tracing::info!(
                 train_seconds = r.train_seconds,
                 psnr = r.train_psnr,
@@ -552,7 +580,41 @@ fn load(
         consistency: report,
         geometry,
         geometry_previews: previews,
+        density,
     })
+}
+
+/// The density-gradient edges of the geometric edge maps' radiance field (3D Canny, crease
+/// curves), in the output frame. An optional product: a failure is a warning.
+fn density_of_geometry(
+    scene: &Scene,
+    grid: &nef_field::RadianceGrid,
+    frame: OutputFrame,
+) -> Option<density_edges::DensityEdges> {
+    let out = output_map(scene, frame);
+    let map = |p: &Point3<f64>| Some(out.as_ref().map_or(*p, |s| s.apply(p)));
+    let world = scene.capture.is_none() || out.is_some();
+    match density_edges::density_edges_of(
+        grid,
+        &map,
+        world,
+        None,
+        &density_edges::DensityEdgeConfig::default(),
+    ) {
+        Ok(d) => {
+            tracing::info!(
+                surface = d.surface.len(),
+                creases = d.creases.len(),
+                curves = d.report.curves,
+                "density-gradient edges of the radiance field"
+            );
+            Some(d)
+        }
+        Err(e) => {
+            tracing::warn!("no density-gradient edges from the radiance field: {e}");
+            None
+        }
+    }
 }
 
 /// What the load stage hands on.
@@ -562,6 +624,8 @@ struct Loaded {
     geometry: Option<GeometryEdgesReport>,
     /// Normals | opacity | edges panels of the preview views (geometric edges only).
     geometry_previews: Vec<image::RgbImage>,
+    /// The radiance field's density-gradient edges (geometric edges only).
+    density: Option<density_edges::DensityEdges>,
 }
 
 /// The views the previews are drawn over: `n` spread evenly over `len`.

@@ -190,6 +190,25 @@ fn geometric_edge_maps_give_photographs_masks_and_edges() {
     assert_eq!(vc.masked_views, 24);
     let normals = image::open(out.join("geometry_normals_0.png")).unwrap();
     assert_eq!(normals.width(), 3 * 160);
+    // The field's density-gradient edges, in the capture's frame: on the box's surface,
+    // inside the region of interest.
+    let density = report
+        .density_edges
+        .as_ref()
+        .expect("the density-gradient edges ran");
+    assert!(density.world && density.frame.is_none(), "{density:?}");
+    let surface =
+        nef_cloud::read_ply(out.join("density_points.ply"), nef_cloud::Frame::World).unwrap();
+    let roi = report.capture.as_ref().expect("a capture").roi;
+    let margin = 0.1 * roi.extent().norm();
+    assert!(surface.len() > 100, "{} surface points", surface.len());
+    for p in &surface.points {
+        assert!(
+            (0..3).all(|a| p[a] > roi.min[a] - margin && p[a] < roi.max[a] + margin),
+            "{p:?} outside {roi:?}"
+        );
+    }
+    assert!(out.join("density_creases.ply").is_file());
     // The geometric edges do not help yet (docs/benchmarks.md): the curves exist and are
     // printed, but only the path's own outputs are checked here.
     let curves = CurveSet::read_json(out.join("curves.json")).unwrap();
