@@ -298,8 +298,8 @@ pub struct ReconstructReport {
     #[serde(default)]
     pub geometry_edges: Option<GeometryEdgesReport>,
     /// The density-gradient edges of that radiance field, written as `density_points.ply`,
-    /// `density_creases.ply` and `density_curves.json` (`None`: no geometric edges, or they
-    /// failed).
+    /// `density_creases.ply` and `density_curves.json` (also `.bezier.json` and `.obj`)
+    /// (`None`: no geometric edges, or they failed).
     #[serde(default)]
     pub density_edges: Option<density_edges::DensityEdgeReport>,
     /// For a capture in its own frame: its region of interest and the map into the
@@ -429,6 +429,8 @@ pub fn reconstruct_with(
             )?;
             if let Some(c) = &d.curves {
                 c.write_json(staging.path("density_curves.json"))?;
+                c.to_beziers()
+                    .write_json(staging.path("density_curves.bezier.json"))?;
                 c.write_obj(staging.path("density_curves.obj"), 64)?;
             }
         }

@@ -209,6 +209,10 @@ fn geometric_edge_maps_give_photographs_masks_and_edges() {
         );
     }
     assert!(out.join("density_creases.ply").is_file());
+    if density.curves > 0 {
+        let beziers = CurveSet::read_json(out.join("density_curves.bezier.json")).unwrap();
+        assert!(!beziers.is_empty());
+    }
     // The geometric edges do not help yet (docs/benchmarks.md): the curves exist and are
     // printed, but only the path's own outputs are checked here.
     let curves = CurveSet::read_json(out.join("curves.json")).unwrap();
