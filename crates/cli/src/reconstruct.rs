@@ -41,7 +41,9 @@ pub struct ReconstructArgs {
     pub no_visible_share: bool,
     /// Edges from geometry: train a radiance field on the photographs first and take its
     /// depth and normal discontinuities at every view as edge maps, added to the 2D edges
-    /// (`merge`) or instead of them (`only`). Adds a few minutes.
+    /// (`merge`) or instead of them (`only`). Also writes that field's density-gradient edges
+    /// (`density_points.ply`, `density_creases.ply`, `density_curves.json`). Adds a few
+    /// minutes.
     #[arg(long, value_enum, value_name = "MODE")]
     pub geometry_edges: Option<GeometryArg>,
     /// With `--geometry-edges`: do not give views without masks the field's opacity as
