@@ -365,6 +365,34 @@ impl VoxelField {
         s.gray = if want_gray { sigmoid(lg) } else { 0.0 };
     }
 
+    /// The backward pass over `tape`, calling `touch` with every parameter it adds to (so
+    /// that the touch marks need no second pass).
+    #[inline]
+    fn backward_with(
+        &self,
+        tape: &VoxelTape,
+        d_edge: &[f32],
+        d_gray: &[f32],
+        grad: &mut [f32],
+        mut touch: impl FnMut(usize),
+    ) {
+        for ((s, de), dg) in tape.samples.iter().zip(d_edge).zip(d_gray) {
+            if s.base == u32::MAX {
+                continue;
+            }
+            let dle = de * s.edge * (1.0 - s.edge);
+            let dlg = dg * s.gray * (1.0 - s.gray);
+            let w = corner_weights(s.frac);
+            let corners = self.corners(s.base);
+            for c in 0..8 {
+                grad[corners[c]] += w[c] * dle;
+                grad[corners[c] + self.gray] += w[c] * dlg;
+                touch(corners[c]);
+                touch(corners[c] + self.gray);
+            }
+        }
+    }
+
     /// Appends the parameter indices (edge and gray) that the batch recorded in `tape`
     /// touches, duplicates included: the only entries `backward` can make non-zero.
     pub fn touched_indices(&self, tape: &VoxelTape, out: &mut Vec<u32>) {
@@ -433,19 +461,7 @@ impl Field for VoxelField {
     }
 
     fn backward(&self, tape: &VoxelTape, d_edge: &[f32], d_gray: &[f32], grad: &mut [f32]) {
-        for ((s, de), dg) in tape.samples.iter().zip(d_edge).zip(d_gray) {
-            if s.base == u32::MAX {
-                continue;
-            }
-            let dle = de * s.edge * (1.0 - s.edge);
-            let dlg = dg * s.gray * (1.0 - s.gray);
-            let w = corner_weights(s.frac);
-            let corners = self.corners(s.base);
-            for c in 0..8 {
-                grad[corners[c]] += w[c] * dle;
-                grad[corners[c] + self.gray] += w[c] * dlg;
-            }
-        }
+        self.backward_with(tape, d_edge, d_gray, grad, |_| {});
     }
 
     fn edge_density(&self, positions: &[[f32; 3]], edge: &mut [f32]) {
@@ -481,21 +497,7 @@ impl Field for VoxelField {
         _scratch: &mut Vec<u32>,
         mask: &mut TouchMask,
     ) {
-        for ((s, de), dg) in tape.samples.iter().zip(d_edge).zip(d_gray) {
-            if s.base == u32::MAX {
-                continue;
-            }
-            let dle = de * s.edge * (1.0 - s.edge);
-            let dlg = dg * s.gray * (1.0 - s.gray);
-            let w = corner_weights(s.frac);
-            let corners = self.corners(s.base);
-            for c in 0..8 {
-                grad[corners[c]] += w[c] * dle;
-                grad[corners[c] + self.gray] += w[c] * dlg;
-                mask.set(corners[c]);
-                mask.set(corners[c] + self.gray);
-            }
-        }
+        self.backward_with(tape, d_edge, d_gray, grad, |i| mask.set(i));
     }
 }
 

@@ -137,7 +137,6 @@ pub fn density_edges(
     ckpt: &RadianceCheckpoint<RadianceMeta>,
     cfg: &DensityEdgeConfig,
 ) -> Result<DensityEdges, PipelineError> {
-    cfg.surface.validate()?;
     let field = ckpt.grid()?;
     let (map, world) = world_map(&ckpt.meta);
     density_edges_of(&field, &*map, world, Some(ckpt.meta.frame), cfg)

@@ -414,19 +414,17 @@ pub fn reconstruct_with(
             save_png(img, &staging.path(&format!("geometry_normals_{k}.png")))?;
         }
         if let Some(d) = &density {
-            let ply = nef_cloud::PlyEncoding::BinaryLittleEndian;
-            nef_cloud::write_ply(
-                staging.path("density_points.ply"),
-                &d.surface,
-                nef_cloud::Frame::World,
-                ply,
-            )?;
-            nef_cloud::write_ply(
-                staging.path("density_creases.ply"),
-                &d.creases,
-                nef_cloud::Frame::World,
-                ply,
-            )?;
+            for (name, cloud) in [
+                ("density_points.ply", &d.surface),
+                ("density_creases.ply", &d.creases),
+            ] {
+                nef_cloud::write_ply(
+                    staging.path(name),
+                    cloud,
+                    nef_cloud::Frame::World,
+                    nef_cloud::PlyEncoding::BinaryLittleEndian,
+                )?;
+            }
             if let Some(c) = &d.curves {
                 c.write_json(staging.path("density_curves.json"))?;
                 c.to_beziers()
