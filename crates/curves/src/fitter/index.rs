@@ -152,9 +152,11 @@ impl CellBox {
             + c[2] as usize
     }
 
-    /// The nearest point to `q` within `max_d2` (squared), searching at most
-    /// `max_shell + 1` shells. `scan(x, y, z0, z1, best)` folds the points of
-    /// cells `z0..=z1` of row `(x, y)` into `best` (slot, squared distance).
+    /// The nearest point to `q` within `max_d2` (squared), searching at least
+    /// `min_shell + 1` and at most `max_shell + 1` shells (the first
+    /// `min_shell + 1` as one block of full rows). `scan(x, y, z0, z1,
+    /// best)` folds the points of cells `z0..=z1` of row `(x, y)` into `best`
+    /// (slot, squared distance).
     ///
     /// Exact when every point lies in its cell or is clamped into a border
     /// cell and `q` is inside the box (clamping onto a box never moves a
@@ -163,18 +165,20 @@ impl CellBox {
         &self,
         q: &P3,
         max_d2: f64,
+        min_shell: i32,
         max_shell: i32,
         mut scan: impl FnMut(i32, i32, i32, i32, &mut (u32, f64)),
     ) -> Near {
         let c = self.cell(q);
         let d = self.dims;
         let mut best = (u32::MAX, f64::INFINITY);
-        for r in 0..=max_shell {
+        let first = min_shell.clamp(0, max_shell.max(0));
+        for r in first..=max_shell {
             let (x0, x1) = ((c[0] - r).max(0), (c[0] + r).min(d[0] - 1));
             let (y0, y1) = ((c[1] - r).max(0), (c[1] + r).min(d[1] - 1));
             let (z0, z1) = ((c[2] - r).max(0), (c[2] + r).min(d[2] - 1));
             for x in x0..=x1 {
-                let edge_x = (x - c[0]).abs() == r;
+                let edge_x = r == first || (x - c[0]).abs() == r;
                 for y in y0..=y1 {
                     if edge_x || (y - c[1]).abs() == r {
                         scan(x, y, z0, z1, &mut best);
@@ -308,17 +312,41 @@ impl ShellGrid {
         &self.ids
     }
 
+    /// Side of the grid's cells: every point within this distance of a
+    /// query is among those [`Self::nearest_visiting`] visits.
+    pub(crate) fn cell_side(&self) -> f64 {
+        self.geo.h
+    }
+
     /// The nearest point to `q` if it is within `max_d2` (squared), found
-    /// by searching at most `max_shell + 1` shells.
-    pub(crate) fn nearest(&self, q: &P3, max_d2: f64, max_shell: i32) -> Near {
+    /// by searching at least two shells (the query's cell and its 26
+    /// neighbours, as one block) and at most `max_shell + 1`. It calls
+    /// `visit(slot, squared distance)` for every point it reads (slot: the
+    /// point's place in [`Self::cell_order`]), so that one pass over the
+    /// queries also gives each point its nearest query among those within
+    /// [`Self::cell_side`].
+    pub(crate) fn nearest_visiting(
+        &self,
+        q: &P3,
+        max_d2: f64,
+        max_shell: i32,
+        mut visit: impl FnMut(u32, f64),
+    ) -> Near {
         if self.ids.is_empty() {
             return Near::Beyond;
         }
-        self.geo.search(q, max_d2, max_shell, |x, y, z0, z1, best| {
-            let a = self.start[self.geo.index([x, y, z0])] as usize;
-            let b = self.start[self.geo.index([x, y, z1]) + 1] as usize;
-            scan_points(&self.pts[a..b], &self.ids[a..b], q, best);
-        })
+        self.geo
+            .search(q, max_d2, 1, max_shell.max(1), |x, y, z0, z1, best| {
+                let a = self.start[self.geo.index([x, y, z0])] as usize;
+                let b = self.start[self.geo.index([x, y, z1]) + 1] as usize;
+                for (slot, p) in (a..b).zip(&self.pts[a..b]) {
+                    let d = dist2(p, q);
+                    visit(slot as u32, d);
+                    if d < best.1 {
+                        *best = (self.ids[slot], d);
+                    }
+                }
+            })
     }
 }
 
@@ -430,7 +458,7 @@ impl MovingGrid {
         if !inside {
             return Near::Undecided;
         }
-        g.search(q, max_d2, max_shell, |x, y, z0, z1, best| {
+        g.search(q, max_d2, 0, max_shell, |x, y, z0, z1, best| {
             let base = g.index([x, y, z0]);
             for c in &self.cells[base..=base + (z1 - z0) as usize] {
                 if c[0] == self.stamp {
@@ -598,21 +626,33 @@ mod tests {
         let pts = cloud();
         for (cell, max_cells) in [(0.5, 1 << 20), (1.0, 1 << 20), (3.0, 1 << 20), (0.2, 600)] {
             let g = ShellGrid::new(&pts, cell, max_cells);
+            let order = g.cell_order();
             let mut decided = 0;
             for q in queries() {
-                // Enough shells to cover the box: always decided.
+                // Enough shells to cover the box: always decided. Every
+                // point within a cell side is visited, with its distance.
+                let mut seen = vec![f64::NAN; pts.len()];
+                let got = g.nearest_visiting(&q, f64::INFINITY, 10_000, |slot, d2| {
+                    seen[order[slot as usize] as usize] = d2;
+                });
+                check(&pts, &q, got, f64::INFINITY, false);
+                let h2 = g.cell_side().powi(2);
+                for (p, &d2) in pts.iter().zip(&seen) {
+                    let want = dist2(p, &q);
+                    assert!(want > h2 || d2 == want, "{q:?}: {p:?} not visited");
+                }
+                let none = |_: u32, _: f64| {};
                 check(
                     &pts,
                     &q,
-                    g.nearest(&q, f64::INFINITY, 10_000),
-                    f64::INFINITY,
+                    g.nearest_visiting(&q, 0.25, 10_000, none),
+                    0.25,
                     false,
                 );
-                check(&pts, &q, g.nearest(&q, 0.25, 10_000), 0.25, false);
                 if check(
                     &pts,
                     &q,
-                    g.nearest(&q, f64::INFINITY, 1),
+                    g.nearest_visiting(&q, f64::INFINITY, 1, none),
                     f64::INFINITY,
                     true,
                 ) {
@@ -620,12 +660,16 @@ mod tests {
                 }
             }
             assert!(decided > 100, "cell {cell}: {decided}");
-            let mut order = g.cell_order().to_vec();
+            let mut order = order.to_vec();
             order.sort_unstable();
             assert!(order.iter().copied().eq(0..pts.len() as u32));
         }
         let empty = ShellGrid::new(&[], 1.0, 100);
-        assert_eq!(empty.nearest(&[0.0; 3], f64::INFINITY, 3), Near::Beyond);
+        let none = |_: u32, _: f64| {};
+        assert_eq!(
+            empty.nearest_visiting(&[0.0; 3], f64::INFINITY, 3, none),
+            Near::Beyond
+        );
     }
 
     #[test]

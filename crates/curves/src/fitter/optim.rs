@@ -156,6 +156,8 @@ pub(crate) struct Targets {
     pub weights: Vec<f64>,
     pub tree: KdIndex,
     grid: ShellGrid,
+    /// Each target's slot in the grid (the inverse of its cell order).
+    slot_of: Vec<u32>,
     /// Bounding box of the points.
     lo: P3,
     hi: P3,
@@ -184,25 +186,48 @@ impl Targets {
     fn build(points: Vec<P3>, weights: Vec<f64>, total: f64) -> Self {
         let tree = KdIndex::new(&points);
         let grid = ShellGrid::new(&points, TARGET_CELL, 8 * points.len());
+        let mut slot_of = vec![0u32; points.len()];
+        for (slot, &i) in grid.cell_order().iter().enumerate() {
+            slot_of[i as usize] = slot as u32;
+        }
         let (lo, hi) = bounds(&points);
         Self {
             points,
             weights,
             tree,
             grid,
+            slot_of,
             lo,
             hi,
             total,
         }
     }
 
-    /// The nearest target to `q`: index and squared distance.
-    pub(crate) fn nearest(&self, q: &P3) -> Option<(usize, f64)> {
-        match self.grid.nearest(q, f64::INFINITY, GRID_SHELLS) {
+    /// The nearest target to `q` (index and squared distance), calling
+    /// `visit(slot, squared distance)` for every target within
+    /// [`Self::cover`] of `q` (and some farther); slot `s` is target
+    /// `self.slot_order()[s]`.
+    fn nearest_visiting(&self, q: &P3, visit: impl FnMut(u32, f64)) -> Option<(usize, f64)> {
+        match self
+            .grid
+            .nearest_visiting(q, f64::INFINITY, GRID_SHELLS, visit)
+        {
             Near::Hit(i, d2) => Some((i, d2)),
             Near::Beyond => None,
             Near::Undecided => self.tree.nearest(q),
         }
+    }
+
+    /// The targets in the order of their slots (nearby targets together).
+    fn slot_order(&self) -> &[u32] {
+        self.grid.cell_order()
+    }
+
+    /// The radius within which [`Self::nearest_visiting`] visits every
+    /// target, less a margin for rounding: a target whose nearest visitor
+    /// is closer than this has found its nearest query.
+    fn cover(&self) -> f64 {
+        0.999 * self.grid.cell_side()
     }
 
     /// The points averaged on a grid of cell `cell`: one target per
@@ -264,10 +289,35 @@ pub(crate) struct Work {
     sample_grid: MovingGrid,
     grad_s: Vec<P3>,
     dist_s: Vec<f64>,
-    hits: Vec<(u32, P3, f64)>,
-    sorted_hits: Vec<(u32, P3, f64)>,
+    /// Per target slot: its pull (see [`hit`]).
+    slot_hits: Vec<(u32, P3, f64)>,
+    /// Per chunk of samples, per target: the nearest sample it read
+    /// (squared distance, sample).
+    offers: Vec<Vec<(f64, u32)>>,
+    /// Targets with no offer within the cover, and their answers.
+    far: Vec<u32>,
+    far_hits: Vec<(u32, P3, f64)>,
     per_curve: Vec<[P3; 4]>,
     ends: Vec<(f64, usize)>,
+}
+
+/// No pull.
+const NO_HIT: (u32, P3, f64) = (u32::MAX, [0.0; 3], 0.0);
+
+/// A target to ask the samples' grid about (no offer within the cover).
+const FAR: (u32, P3, f64) = (u32::MAX - 1, [0.0; 3], 0.0);
+
+/// A target's pull towards its nearest sample `k` at squared distance
+/// `d2`: the sample, the unit vector from the target to it, the distance
+/// (no pull beyond `truncate2` or at distance 0).
+fn hit(samples: &[P3], t: &P3, k: usize, d2: f64, truncate2: f64) -> (u32, P3, f64) {
+    if d2 > 0.0 && d2 <= truncate2 {
+        let dd = d2.sqrt();
+        let u = sub(&samples[k], t);
+        (k as u32, [u[0] / dd, u[1] / dd, u[2] / dd], dd)
+    } else {
+        NO_HIT
+    }
 }
 
 /// Sample points of a chunk of this many noiseless samples share one seeded
@@ -313,7 +363,6 @@ pub(crate) fn chamfer_gradient(
     work.samples.resize(ns, [0.0; 3]);
     work.grad_s.resize(ns, [0.0; 3]);
     work.dist_s.resize(ns, 0.0);
-    work.hits.resize(targets.len(), (u32::MAX, [0.0; 3], 0.0));
     let target_pts = &targets.points;
     work.per_curve.resize(bundle.len(), [[0.0; 3]; 4]);
 
@@ -342,75 +391,123 @@ pub(crate) fn chamfer_gradient(
             }
         });
 
-    // 2. Curve -> points: each sample towards its nearest target.
+    // 2. Curve -> points: each sample towards its nearest target. The same
+    // pass offers each sample to the targets it reads (all within
+    // `cover`), so most targets learn their nearest sample here; chunks of
+    // samples keep their own offers, merged after, lowest sample first on
+    // ties (as the samples' grid would answer).
     let w_s = spec.gamma / ns.max(1) as f64;
-    work.samples
-        .par_iter()
-        .zip(work.grad_s.par_iter_mut())
-        .zip(work.dist_s.par_iter_mut())
-        .with_min_len(64)
-        .for_each(|((s, g), d)| match targets.nearest(s) {
-            Some((i, d2)) if d2 > 0.0 => {
-                let dd = d2.sqrt();
-                let u = sub(s, &target_pts[i]);
-                *g = [u[0] * w_s / dd, u[1] * w_s / dd, u[2] * w_s / dd];
-                *d = dd;
-            }
-            _ => {
-                *g = [0.0; 3];
-                *d = 0.0;
+    let n_chunks = (2 * rayon::current_num_threads()).clamp(1, ns.max(1));
+    let chunk = ns.div_ceil(n_chunks).max(1);
+    work.offers.resize_with(ns.div_ceil(chunk), Vec::new);
+    let samples = &work.samples;
+    work.offers
+        .par_iter_mut()
+        .zip(work.grad_s.par_chunks_mut(chunk))
+        .zip(work.dist_s.par_chunks_mut(chunk))
+        .enumerate()
+        .for_each(|(c, ((offers, gs), ds))| {
+            offers.clear();
+            offers.resize(targets.len(), (f64::INFINITY, u32::MAX));
+            let base = c * chunk;
+            for (j, (g, d)) in gs.iter_mut().zip(ds.iter_mut()).enumerate() {
+                let k = (base + j) as u32;
+                let s = &samples[base + j];
+                let near = targets.nearest_visiting(s, |ti, d2| {
+                    let o = &mut offers[ti as usize];
+                    if d2 < o.0 {
+                        *o = (d2, k);
+                    }
+                });
+                match near {
+                    Some((i, d2)) if d2 > 0.0 => {
+                        let dd = d2.sqrt();
+                        let u = sub(s, &target_pts[i]);
+                        *g = [u[0] * w_s / dd, u[1] * w_s / dd, u[2] * w_s / dd];
+                        *d = dd;
+                    }
+                    _ => {
+                        *g = [0.0; 3];
+                        *d = 0.0;
+                    }
+                }
             }
         });
 
     // 3. Points -> curve: each target's nearest sample, towards the target.
-    // The samples' grid answers nearly every target; a k-d tree is built
-    // only if some target is farther than the grid's shells.
-    let m = SAMPLE_MARGIN;
-    work.sample_grid.ensure_box(
-        [targets.lo[0] - m, targets.lo[1] - m, targets.lo[2] - m],
-        [targets.hi[0] + m, targets.hi[1] + m, targets.hi[2] + m],
-        SAMPLE_CELL,
-        SAMPLE_MAX_CELLS,
-    );
-    work.sample_grid.rebuild(&work.samples);
+    // An offer within `cover` is the nearest sample; the few targets with
+    // none ask the samples' grid, and a k-d tree only if some target is
+    // farther than that grid's shells.
     let truncate2 = spec.truncate.map_or(f64::INFINITY, |r| r * r);
-    let samples = &work.samples;
-    let grid = &work.sample_grid;
-    let far_tree: OnceLock<KdIndex> = OnceLock::new();
-    // Queried in cell order, so that neighbouring queries read the same
-    // cells; the answers are put back in the targets' order after.
-    let order = targets.grid.cell_order();
-    work.sorted_hits
+    let cover2 = targets.cover().powi(2);
+    let order = targets.slot_order();
+    let offers = &work.offers;
+    work.slot_hits
         .resize(targets.len(), (u32::MAX, [0.0; 3], 0.0));
-    work.sorted_hits
+    work.slot_hits
         .par_iter_mut()
-        .zip(order.par_iter())
-        .with_min_len(64)
-        .for_each(|(h, &ti)| {
-            let t = &target_pts[ti as usize];
-            let near = match grid.nearest(t, truncate2, SAMPLE_SHELLS) {
-                Near::Hit(k, d2) => Some((k, d2)),
-                Near::Beyond => None,
-                Near::Undecided => far_tree
-                    .get_or_init(|| KdIndex::new(samples))
-                    .nearest(t)
-                    .filter(|&(_, d2)| d2 <= truncate2),
-            };
-            *h = match near {
-                Some((k, d2)) if d2 > 0.0 => {
-                    let dd = d2.sqrt();
-                    let u = sub(&samples[k], t);
-                    (k as u32, [u[0] / dd, u[1] / dd, u[2] / dd], dd)
+        .enumerate()
+        .with_min_len(256)
+        .for_each(|(slot, h)| {
+            let mut best = (f64::INFINITY, u32::MAX);
+            for o in offers {
+                let x = o[slot];
+                if x.0 < best.0 || (x.0 == best.0 && x.1 < best.1) {
+                    best = x;
                 }
-                _ => (u32::MAX, [0.0; 3], 0.0),
             }
+            let t = &target_pts[order[slot] as usize];
+            *h = if best.0 <= cover2 {
+                hit(samples, t, best.1 as usize, best.0, truncate2)
+            } else if truncate2 <= cover2 {
+                NO_HIT
+            } else {
+                FAR
+            };
         });
-    for (h, &ti) in work.sorted_hits.iter().zip(order) {
-        work.hits[ti as usize] = *h;
+    work.far.clear();
+    work.far
+        .extend((0..targets.len() as u32).filter(|&s| work.slot_hits[s as usize].0 == FAR.0));
+    if !work.far.is_empty() {
+        let m = SAMPLE_MARGIN;
+        work.sample_grid.ensure_box(
+            [targets.lo[0] - m, targets.lo[1] - m, targets.lo[2] - m],
+            [targets.hi[0] + m, targets.hi[1] + m, targets.hi[2] + m],
+            SAMPLE_CELL,
+            SAMPLE_MAX_CELLS,
+        );
+        work.sample_grid.rebuild(samples);
+        let grid = &work.sample_grid;
+        let far_tree: OnceLock<KdIndex> = OnceLock::new();
+        work.far_hits.resize(work.far.len(), NO_HIT);
+        work.far_hits
+            .par_iter_mut()
+            .zip(work.far.par_iter())
+            .with_min_len(64)
+            .for_each(|(h, &slot)| {
+                let t = &target_pts[order[slot as usize] as usize];
+                let near = match grid.nearest(t, truncate2, SAMPLE_SHELLS) {
+                    Near::Hit(k, d2) => Some((k, d2)),
+                    Near::Beyond => None,
+                    Near::Undecided => far_tree
+                        .get_or_init(|| KdIndex::new(samples))
+                        .nearest(t)
+                        .filter(|&(_, d2)| d2 <= truncate2),
+                };
+                *h = match near {
+                    Some((k, d2)) => hit(samples, t, k, d2, truncate2),
+                    None => NO_HIT,
+                };
+            });
+        for (h, &slot) in work.far_hits.iter().zip(&work.far) {
+            work.slot_hits[slot as usize] = *h;
+        }
     }
     let w_t = 1.0 / targets.total.max(1e-300);
     let mut loss_t = 0.0;
-    for (i, &(k, u, d)) in work.hits.iter().enumerate() {
+    // In the targets' order, so that sums do not depend on the slots.
+    for (i, &slot) in targets.slot_of.iter().enumerate() {
+        let (k, u, d) = work.slot_hits[slot as usize];
         if k != u32::MAX {
             let w = targets.weight(i) * w_t;
             let g = &mut work.grad_s[k as usize];
@@ -651,6 +748,11 @@ mod tests {
             let mut g = vec![[0.0; 3]; b.ctrl.len()];
             let f0 = chamfer_gradient(&b, &layout, &tg, &spec, 7, &mut work, &mut g);
             assert!(f0.is_finite() && f0 > 0.0);
+            if spec.truncate.is_none() {
+                // Both ways to a target's nearest sample are taken: offers
+                // from the samples' pass, and the grid for the rest.
+                assert!(!work.far.is_empty() && work.far.len() < tg.len() / 2);
+            }
             if spec.sigma == 0.0 {
                 let want = brute_loss(&b, &layout, &raw, w, &spec);
                 assert!((f0 - want).abs() < 1e-9 * want, "{f0} vs {want}");
