@@ -330,13 +330,30 @@ impl ShellGrid {
         q: &P3,
         max_d2: f64,
         max_shell: i32,
+        visit: impl FnMut(u32, f64),
+    ) -> Near {
+        self.nearest_from(q, max_d2, 1, max_shell.max(1), visit)
+    }
+
+    /// The nearest point to `q` if it is within `max_d2` (squared), found
+    /// by searching at most `max_shell + 1` shells.
+    pub(crate) fn nearest(&self, q: &P3, max_d2: f64, max_shell: i32) -> Near {
+        self.nearest_from(q, max_d2, 0, max_shell, |_, _| {})
+    }
+
+    fn nearest_from(
+        &self,
+        q: &P3,
+        max_d2: f64,
+        min_shell: i32,
+        max_shell: i32,
         mut visit: impl FnMut(u32, f64),
     ) -> Near {
         if self.ids.is_empty() {
             return Near::Beyond;
         }
         self.geo
-            .search(q, max_d2, 1, max_shell.max(1), |x, y, z0, z1, best| {
+            .search(q, max_d2, min_shell, max_shell, |x, y, z0, z1, best| {
                 let a = self.start[self.geo.index([x, y, z0])] as usize;
                 let b = self.start[self.geo.index([x, y, z1]) + 1] as usize;
                 for (slot, p) in (a..b).zip(&self.pts[a..b]) {

@@ -168,6 +168,12 @@ pub(crate) struct Targets {
 /// targets, so that a query near them reads one shell of a few cells.
 const TARGET_CELL: f64 = 2.0;
 
+/// Largest cell side (spacings) of the targets' grid at which samples offer
+/// themselves to the targets they read: a sample's visits grow with the cube
+/// of the side, and coarser grids (a few targets spread wide) leave the
+/// targets to their own queries.
+const MAX_OFFER_CELL: f64 = 3.0;
+
 /// Shells a grid query searches before it asks the k-d tree: queries within
 /// a few cells of the points (nearly all of them) stay on the grid.
 const GRID_SHELLS: i32 = 2;
@@ -218,6 +224,15 @@ impl Targets {
         }
     }
 
+    /// The nearest target to `q`: index and squared distance.
+    fn nearest(&self, q: &P3) -> Option<(usize, f64)> {
+        match self.grid.nearest(q, f64::INFINITY, GRID_SHELLS) {
+            Near::Hit(i, d2) => Some((i, d2)),
+            Near::Beyond => None,
+            Near::Undecided => self.tree.nearest(q),
+        }
+    }
+
     /// The targets in the order of their slots (nearby targets together).
     fn slot_order(&self) -> &[u32] {
         self.grid.cell_order()
@@ -225,9 +240,12 @@ impl Targets {
 
     /// The radius within which [`Self::nearest_visiting`] visits every
     /// target, less a margin for rounding: a target whose nearest visitor
-    /// is closer than this has found its nearest query.
-    fn cover(&self) -> f64 {
-        0.999 * self.grid.cell_side()
+    /// is closer than this has found its nearest query. `None` where the
+    /// grid's cells are so coarse (few targets over a wide box) that the
+    /// visits would cost more than the targets' own queries.
+    fn cover(&self) -> Option<f64> {
+        let h = self.grid.cell_side();
+        (h <= MAX_OFFER_CELL).then_some(0.999 * h)
     }
 
     /// The points averaged on a grid of cell `cell`: one target per
@@ -320,6 +338,10 @@ fn hit(samples: &[P3], t: &P3, k: usize, d2: f64, truncate2: f64) -> (u32, P3, f
     }
 }
 
+/// Below this many samples and targets together a chamfer evaluation runs
+/// on the calling thread.
+const PARALLEL_MIN: usize = 4096;
+
 /// Sample points of a chunk of this many noiseless samples share one seeded
 /// noise stream: deterministic whatever the number of threads.
 const NOISE_CHUNK: usize = 256;
@@ -366,105 +388,149 @@ pub(crate) fn chamfer_gradient(
     let target_pts = &targets.points;
     work.per_curve.resize(bundle.len(), [[0.0; 3]; 4]);
 
+    // Small problems (the clean-up's polishes of one curve) stay on this
+    // thread: handing a few hundred queries to the pool costs more than
+    // they do. Either way the same values come out.
+    let parallel = ns + targets.len() >= PARALLEL_MIN;
+
     // 1. Noisy samples.
     let sigma = spec.sigma;
-    work.samples
-        .par_chunks_mut(NOISE_CHUNK * copies)
-        .enumerate()
-        .for_each(|(chunk, out)| {
-            let mut r = rng(noise_seed, chunk as u64, 0);
-            let mut noise = [0.0f64; 3];
-            for (k, s) in out.iter_mut().enumerate() {
-                let j = chunk * NOISE_CHUNK + k / copies;
-                let c = bundle.curve(layout.pt_curve[j] as usize);
-                let p = eval_ctrl(c, layout.pt_t[j]);
-                if sigma > 0.0 {
-                    fill_normals(&mut r, &mut noise);
-                    *s = [
-                        p[0] + sigma * noise[0],
-                        p[1] + sigma * noise[1],
-                        p[2] + sigma * noise[2],
-                    ];
-                } else {
-                    *s = p;
-                }
+    let noisy = |(chunk, out): (usize, &mut [P3])| {
+        let mut r = rng(noise_seed, chunk as u64, 0);
+        let mut noise = [0.0f64; 3];
+        for (k, s) in out.iter_mut().enumerate() {
+            let j = chunk * NOISE_CHUNK + k / copies;
+            let c = bundle.curve(layout.pt_curve[j] as usize);
+            let p = eval_ctrl(c, layout.pt_t[j]);
+            if sigma > 0.0 {
+                fill_normals(&mut r, &mut noise);
+                *s = [
+                    p[0] + sigma * noise[0],
+                    p[1] + sigma * noise[1],
+                    p[2] + sigma * noise[2],
+                ];
+            } else {
+                *s = p;
             }
-        });
+        }
+    };
+    if parallel {
+        work.samples
+            .par_chunks_mut(NOISE_CHUNK * copies)
+            .enumerate()
+            .for_each(noisy);
+    } else {
+        work.samples
+            .chunks_mut(NOISE_CHUNK * copies)
+            .enumerate()
+            .for_each(noisy);
+    }
 
-    // 2. Curve -> points: each sample towards its nearest target. The same
-    // pass offers each sample to the targets it reads (all within
-    // `cover`), so most targets learn their nearest sample here; chunks of
+    // 2. Curve -> points: each sample towards its nearest target. Unless the
+    // targets' grid is coarse, the same pass offers each sample to the
+    // targets it reads (all within `cover`), so most targets learn their nearest sample here; chunks of
     // samples keep their own offers, merged after, lowest sample first on
     // ties (as the samples' grid would answer).
     let w_s = spec.gamma / ns.max(1) as f64;
-    let n_chunks = (2 * rayon::current_num_threads()).clamp(1, ns.max(1));
+    let n_chunks = if parallel {
+        (2 * rayon::current_num_threads()).clamp(1, ns.max(1))
+    } else {
+        1
+    };
     let chunk = ns.div_ceil(n_chunks).max(1);
     work.offers.resize_with(ns.div_ceil(chunk), Vec::new);
     let samples = &work.samples;
-    work.offers
-        .par_iter_mut()
-        .zip(work.grad_s.par_chunks_mut(chunk))
-        .zip(work.dist_s.par_chunks_mut(chunk))
-        .enumerate()
-        .for_each(|(c, ((offers, gs), ds))| {
-            offers.clear();
+    let cover = targets.cover();
+    type Part<'a> = (
+        usize,
+        ((&'a mut Vec<(f64, u32)>, &'a mut [P3]), &'a mut [f64]),
+    );
+    let pass = |(c, ((offers, gs), ds)): Part<'_>| {
+        offers.clear();
+        if cover.is_some() {
             offers.resize(targets.len(), (f64::INFINITY, u32::MAX));
-            let base = c * chunk;
-            for (j, (g, d)) in gs.iter_mut().zip(ds.iter_mut()).enumerate() {
-                let k = (base + j) as u32;
-                let s = &samples[base + j];
-                let near = targets.nearest_visiting(s, |ti, d2| {
+        }
+        let base = c * chunk;
+        for (j, (g, d)) in gs.iter_mut().zip(ds.iter_mut()).enumerate() {
+            let k = (base + j) as u32;
+            let s = &samples[base + j];
+            let near = if cover.is_some() {
+                targets.nearest_visiting(s, |ti, d2| {
                     let o = &mut offers[ti as usize];
                     if d2 < o.0 {
                         *o = (d2, k);
                     }
-                });
-                match near {
-                    Some((i, d2)) if d2 > 0.0 => {
-                        let dd = d2.sqrt();
-                        let u = sub(s, &target_pts[i]);
-                        *g = [u[0] * w_s / dd, u[1] * w_s / dd, u[2] * w_s / dd];
-                        *d = dd;
-                    }
-                    _ => {
-                        *g = [0.0; 3];
-                        *d = 0.0;
-                    }
+                })
+            } else {
+                targets.nearest(s)
+            };
+            match near {
+                Some((i, d2)) if d2 > 0.0 => {
+                    let dd = d2.sqrt();
+                    let u = sub(s, &target_pts[i]);
+                    *g = [u[0] * w_s / dd, u[1] * w_s / dd, u[2] * w_s / dd];
+                    *d = dd;
+                }
+                _ => {
+                    *g = [0.0; 3];
+                    *d = 0.0;
                 }
             }
-        });
+        }
+    };
+    if parallel {
+        work.offers
+            .par_iter_mut()
+            .zip(work.grad_s.par_chunks_mut(chunk))
+            .zip(work.dist_s.par_chunks_mut(chunk))
+            .enumerate()
+            .for_each(pass);
+    } else {
+        work.offers
+            .iter_mut()
+            .zip(work.grad_s.chunks_mut(chunk))
+            .zip(work.dist_s.chunks_mut(chunk))
+            .enumerate()
+            .for_each(pass);
+    }
 
     // 3. Points -> curve: each target's nearest sample, towards the target.
     // An offer within `cover` is the nearest sample; the few targets with
     // none ask the samples' grid, and a k-d tree only if some target is
     // farther than that grid's shells.
     let truncate2 = spec.truncate.map_or(f64::INFINITY, |r| r * r);
-    let cover2 = targets.cover().powi(2);
+    // Without offers every target asks the samples' grid.
+    let cover2 = cover.map_or(-1.0, |c| c * c);
     let order = targets.slot_order();
     let offers = &work.offers;
     work.slot_hits
         .resize(targets.len(), (u32::MAX, [0.0; 3], 0.0));
-    work.slot_hits
-        .par_iter_mut()
-        .enumerate()
-        .with_min_len(256)
-        .for_each(|(slot, h)| {
-            let mut best = (f64::INFINITY, u32::MAX);
-            for o in offers {
-                let x = o[slot];
-                if x.0 < best.0 || (x.0 == best.0 && x.1 < best.1) {
-                    best = x;
-                }
+    let merge = |(slot, h): (usize, &mut (u32, P3, f64))| {
+        let mut best = (f64::INFINITY, u32::MAX);
+        for o in offers.iter().filter(|o| !o.is_empty()) {
+            let x = o[slot];
+            if x.0 < best.0 || (x.0 == best.0 && x.1 < best.1) {
+                best = x;
             }
-            let t = &target_pts[order[slot] as usize];
-            *h = if best.0 <= cover2 {
-                hit(samples, t, best.1 as usize, best.0, truncate2)
-            } else if truncate2 <= cover2 {
-                NO_HIT
-            } else {
-                FAR
-            };
-        });
+        }
+        let t = &target_pts[order[slot] as usize];
+        *h = if best.0 <= cover2 {
+            hit(samples, t, best.1 as usize, best.0, truncate2)
+        } else if truncate2 <= cover2 {
+            NO_HIT
+        } else {
+            FAR
+        };
+    };
+    if parallel {
+        work.slot_hits
+            .par_iter_mut()
+            .enumerate()
+            .with_min_len(256)
+            .for_each(merge);
+    } else {
+        work.slot_hits.iter_mut().enumerate().for_each(merge);
+    }
     work.far.clear();
     work.far
         .extend((0..targets.len() as u32).filter(|&s| work.slot_hits[s as usize].0 == FAR.0));
@@ -480,25 +546,30 @@ pub(crate) fn chamfer_gradient(
         let grid = &work.sample_grid;
         let far_tree: OnceLock<KdIndex> = OnceLock::new();
         work.far_hits.resize(work.far.len(), NO_HIT);
-        work.far_hits
-            .par_iter_mut()
-            .zip(work.far.par_iter())
-            .with_min_len(64)
-            .for_each(|(h, &slot)| {
-                let t = &target_pts[order[slot as usize] as usize];
-                let near = match grid.nearest(t, truncate2, SAMPLE_SHELLS) {
-                    Near::Hit(k, d2) => Some((k, d2)),
-                    Near::Beyond => None,
-                    Near::Undecided => far_tree
-                        .get_or_init(|| KdIndex::new(samples))
-                        .nearest(t)
-                        .filter(|&(_, d2)| d2 <= truncate2),
-                };
-                *h = match near {
-                    Some((k, d2)) => hit(samples, t, k, d2, truncate2),
-                    None => NO_HIT,
-                };
-            });
+        let ask = |(h, &slot): (&mut (u32, P3, f64), &u32)| {
+            let t = &target_pts[order[slot as usize] as usize];
+            let near = match grid.nearest(t, truncate2, SAMPLE_SHELLS) {
+                Near::Hit(k, d2) => Some((k, d2)),
+                Near::Beyond => None,
+                Near::Undecided => far_tree
+                    .get_or_init(|| KdIndex::new(samples))
+                    .nearest(t)
+                    .filter(|&(_, d2)| d2 <= truncate2),
+            };
+            *h = match near {
+                Some((k, d2)) => hit(samples, t, k, d2, truncate2),
+                None => NO_HIT,
+            };
+        };
+        if parallel {
+            work.far_hits
+                .par_iter_mut()
+                .zip(work.far.par_iter())
+                .with_min_len(64)
+                .for_each(ask);
+        } else {
+            work.far_hits.iter_mut().zip(work.far.iter()).for_each(ask);
+        }
         for (h, &slot) in work.far_hits.iter().zip(&work.far) {
             work.slot_hits[slot as usize] = *h;
         }
@@ -521,29 +592,31 @@ pub(crate) fn chamfer_gradient(
 
     // 4. Chain rule through the basis, one curve per task.
     let grad_s = &work.grad_s;
-    work.per_curve
-        .par_iter_mut()
-        .enumerate()
-        .for_each(|(i, out)| {
-            let n = bundle.first[i + 1] - bundle.first[i];
-            *out = [[0.0; 3]; 4];
-            let (a, b) = layout.ranges[i];
-            for j in a..b {
-                let w = basis(n, layout.pt_t[j]);
-                let mut g = [0.0; 3];
-                for c in 0..copies {
-                    let gs = &grad_s[j * copies + c];
-                    for k in 0..3 {
-                        g[k] += gs[k];
-                    }
-                }
-                for (q, wq) in out.iter_mut().zip(w).take(n) {
-                    for k in 0..3 {
-                        q[k] += wq * g[k];
-                    }
+    let chain = |(i, out): (usize, &mut [P3; 4])| {
+        let n = bundle.first[i + 1] - bundle.first[i];
+        *out = [[0.0; 3]; 4];
+        let (a, b) = layout.ranges[i];
+        for j in a..b {
+            let w = basis(n, layout.pt_t[j]);
+            let mut g = [0.0; 3];
+            for c in 0..copies {
+                let gs = &grad_s[j * copies + c];
+                for k in 0..3 {
+                    g[k] += gs[k];
                 }
             }
-        });
+            for (q, wq) in out.iter_mut().zip(w).take(n) {
+                for k in 0..3 {
+                    q[k] += wq * g[k];
+                }
+            }
+        }
+    };
+    if parallel {
+        work.per_curve.par_iter_mut().enumerate().for_each(chain);
+    } else {
+        work.per_curve.iter_mut().enumerate().for_each(chain);
+    }
     for i in 0..bundle.len() {
         let (a, b) = (bundle.first[i], bundle.first[i + 1]);
         grad[a..b].copy_from_slice(&work.per_curve[i][..b - a]);
@@ -776,6 +849,60 @@ mod tests {
                         g[ci][k]
                     );
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn chamfer_loss_matches_brute_force_in_parallel_and_on_coarse_grids() {
+        // Many targets and samples: the pool's path. Few targets over a
+        // wide box: cells too coarse for offers, every target asks the
+        // samples' grid.
+        let many: Vec<P3> = (0..6000)
+            .map(|i| {
+                let f = i as f64 / 5999.0;
+                let w = ((i * 7919) % 101) as f64 / 101.0 - 0.5;
+                [f * 20.0, 4.0 * (f * 3.0).sin() + w, 0.5 * w]
+            })
+            .collect();
+        let sparse: Vec<P3> = (0..40)
+            .map(|i| {
+                let f = i as f64;
+                [(f * 0.618).fract() * 200.0, (f * 0.414).fract() * 150.0, f]
+            })
+            .collect();
+        let spec = ChamferSpec {
+            gamma: 2.0,
+            sigma: 0.0,
+            truncate: None,
+        };
+        for (raw, counts, parallel, offers) in [
+            (many, [400, 300], true, true),
+            (sparse, [40, 25], false, false),
+        ] {
+            let tg = Targets::new(raw.clone());
+            let layout = Layout::new(&counts, 1);
+            assert_eq!(layout.n_samples() + tg.len() >= PARALLEL_MIN, parallel);
+            assert_eq!(tg.cover().is_some(), offers);
+            let b = bundle();
+            let mut work = Work::default();
+            let mut g = vec![[0.0; 3]; b.ctrl.len()];
+            let f0 = chamfer_gradient(&b, &layout, &tg, &spec, 7, &mut work, &mut g);
+            let want = brute_loss(&b, &layout, &raw, &vec![1.0; raw.len()], &spec);
+            assert!((f0 - want).abs() < 1e-9 * want, "{f0} vs {want}");
+            let h = 1e-6;
+            for ci in [0, 2, 5] {
+                let mut bp = b.clone();
+                bp.ctrl[ci][1] += h;
+                let mut bm = b.clone();
+                bm.ctrl[ci][1] -= h;
+                let fd = (loss_of(&bp, &layout, &tg, &spec) - loss_of(&bm, &layout, &tg, &spec))
+                    / (2.0 * h);
+                assert!(
+                    (fd - g[ci][1]).abs() < 1e-6 * (1.0 + fd.abs()),
+                    "{fd} vs {}",
+                    g[ci][1]
+                );
             }
         }
     }
