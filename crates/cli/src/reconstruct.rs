@@ -53,6 +53,10 @@ pub struct ReconstructArgs {
     /// Radiance steps of `--geometry-edges`.
     #[arg(long, value_name = "N", default_value_t = nef_pipeline::GeometryEdges::default().steps)]
     pub geometry_steps: usize,
+    /// Radiance grid vertices along the longest side of the box of `--geometry-edges` (finer
+    /// geometry, 8x the memory and about 2x the time per doubling).
+    #[arg(long, value_name = "N", default_value_t = nef_pipeline::GeometryEdges::default().resolution)]
+    pub geometry_resolution: usize,
     /// Frame of the curves and points of a capture in its own frame (COLMAP, projection
     /// matrices): the
     /// capture's (default) or the normalised one the field was trained in.
@@ -92,6 +96,7 @@ pub(crate) fn config(args: &ReconstructArgs) -> Result<ReconstructConfig> {
             merge: m == GeometryArg::Merge,
             masks: !args.no_geometry_masks,
             steps: args.geometry_steps,
+            resolution: args.geometry_resolution,
             seed: args.run.training.seed,
             ..nef_pipeline::GeometryEdges::default()
         }),
