@@ -214,19 +214,20 @@ impl Targets {
     /// [`Self::cover`] of `q` (and some farther); slot `s` is target
     /// `self.slot_order()[s]`.
     fn nearest_visiting(&self, q: &P3, visit: impl FnMut(u32, f64)) -> Option<(usize, f64)> {
-        match self
+        let near = self
             .grid
-            .nearest_visiting(q, f64::INFINITY, GRID_SHELLS, visit)
-        {
-            Near::Hit(i, d2) => Some((i, d2)),
-            Near::Beyond => None,
-            Near::Undecided => self.tree.nearest(q),
-        }
+            .nearest_visiting(q, f64::INFINITY, GRID_SHELLS, visit);
+        self.settle(q, near)
     }
 
     /// The nearest target to `q`: index and squared distance.
     fn nearest(&self, q: &P3) -> Option<(usize, f64)> {
-        match self.grid.nearest(q, f64::INFINITY, GRID_SHELLS) {
+        self.settle(q, self.grid.nearest(q, f64::INFINITY, GRID_SHELLS))
+    }
+
+    /// A grid answer for `q`, the k-d tree deciding what the grid left open.
+    fn settle(&self, q: &P3, near: Near) -> Option<(usize, f64)> {
+        match near {
             Near::Hit(i, d2) => Some((i, d2)),
             Near::Beyond => None,
             Near::Undecided => self.tree.nearest(q),
@@ -428,9 +429,9 @@ pub(crate) fn chamfer_gradient(
 
     // 2. Curve -> points: each sample towards its nearest target. Unless the
     // targets' grid is coarse, the same pass offers each sample to the
-    // targets it reads (all within `cover`), so most targets learn their nearest sample here; chunks of
-    // samples keep their own offers, merged after, lowest sample first on
-    // ties (as the samples' grid would answer).
+    // targets it reads (all within `cover`), so most targets learn their
+    // nearest sample here; chunks of samples keep their own offers, merged
+    // after, lowest sample first on ties (as the samples' grid would answer).
     let w_s = spec.gamma / ns.max(1) as f64;
     let n_chunks = if parallel {
         (2 * rayon::current_num_threads()).clamp(1, ns.max(1))
@@ -499,15 +500,12 @@ pub(crate) fn chamfer_gradient(
     // none ask the samples' grid, and a k-d tree only if some target is
     // farther than that grid's shells.
     let truncate2 = spec.truncate.map_or(f64::INFINITY, |r| r * r);
-    // Without offers every target asks the samples' grid.
-    let cover2 = cover.map_or(-1.0, |c| c * c);
     let order = targets.slot_order();
     let offers = &work.offers;
-    work.slot_hits
-        .resize(targets.len(), (u32::MAX, [0.0; 3], 0.0));
-    let merge = |(slot, h): (usize, &mut (u32, P3, f64))| {
+    work.slot_hits.resize(targets.len(), NO_HIT);
+    let merge = |cover2: f64, (slot, h): (usize, &mut (u32, P3, f64))| {
         let mut best = (f64::INFINITY, u32::MAX);
-        for o in offers.iter().filter(|o| !o.is_empty()) {
+        for o in offers {
             let x = o[slot];
             if x.0 < best.0 || (x.0 == best.0 && x.1 < best.1) {
                 best = x;
@@ -522,14 +520,20 @@ pub(crate) fn chamfer_gradient(
             FAR
         };
     };
-    if parallel {
-        work.slot_hits
+    match cover {
+        // Without offers every target asks the samples' grid.
+        None => work.slot_hits.fill(FAR),
+        Some(c) if parallel => work
+            .slot_hits
             .par_iter_mut()
             .enumerate()
             .with_min_len(256)
-            .for_each(merge);
-    } else {
-        work.slot_hits.iter_mut().enumerate().for_each(merge);
+            .for_each(|x| merge(c * c, x)),
+        Some(c) => work
+            .slot_hits
+            .iter_mut()
+            .enumerate()
+            .for_each(|x| merge(c * c, x)),
     }
     work.far.clear();
     work.far
